@@ -19,7 +19,7 @@ from dvbase.data.trial import UNLABELED
 EULER_NAME = re.compile(r"^e[xyz]\d+$")
 """Kinematic names of Euler angles (the JIGSAWS loader's ``rotation="euler"``)."""
 
-ANGLE_MODES = ("sincos", "raw")
+ANGLE_MODES = ("sincos", "raw", "drop")
 
 
 # ---------------------------------------------------------------------- layout
@@ -113,12 +113,14 @@ def expand_angles(kinematics: np.ndarray, names, mode: str = "sincos") -> np.nda
     ----------
     kinematics : ndarray, shape (T, l)
     names : sequence of str, length l
-    mode : {"sincos", "raw"}
-        ``raw`` keeps the columns as they are (the paper's input).
+    mode : {"sincos", "raw", "drop"}
+        ``raw`` keeps the columns as they are (the paper's input); ``drop`` leaves
+        the orientation out (it is in each setup's camera frame, so it may not
+        carry over to a new user).
 
     Returns
     -------
-    ndarray, shape (T, l + n_angles) for ``sincos``, else (T, l)
+    ndarray, shape (T, l + n_angles) for ``sincos``, (T, l - n_angles) for ``drop``, else (T, l)
         Non-angle columns first, in order, then sin and cos of the angle columns.
     """
     if mode not in ANGLE_MODES:
@@ -130,6 +132,8 @@ def expand_angles(kinematics: np.ndarray, names, mode: str = "sincos") -> np.nda
     if not ang:
         return X
     rest = [i for i in range(X.shape[1]) if i not in ang]
+    if mode == "drop":
+        return X[:, rest]
     return np.concatenate([X[:, rest], np.sin(X[:, ang]), np.cos(X[:, ang])], axis=1)
 
 

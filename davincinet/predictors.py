@@ -136,8 +136,9 @@ class DaVinciNetPredictor(JointPredictor):
         the previous forecast; or each step's change of position divided by its
         training RMS (``inc_scale_``), the decoder forecasting the next changes
         (summed into positions). Either way the loss is on the positions.
-    angles : {"sincos", "raw"}, default "sincos"
-        Euler angles as sine and cosine (they wrap at +-pi), or as they are.
+    angles : {"sincos", "raw", "drop"}, default "sincos"
+        Euler angles as sine and cosine (they wrap at +-pi), as they are, or left out
+        (they are in each setup's camera frame, so they may not carry over to a new user).
     epochs, batch_size, lr, weight_decay, patience :
         Adam with early stopping on the validation user's joint loss.
     train_stride, valid_stride : int

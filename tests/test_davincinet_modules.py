@@ -238,3 +238,17 @@ def test_keypoints_find_a_bright_spot():
     # a keypoint that responds to the spot moves with it
     u, v = out[:, :4], out[:, 4:8]
     assert ((u[1] - u[0]) * (v[1] - v[0]) > 0).any()
+
+
+def test_expand_angles_modes():
+    from davincinet.inputs import expand_angles
+    names = ["x1", "ex1", "ey1", "g1"]
+    X = np.array([[1.0, 0.5, -3.0, 2.0], [4.0, np.pi, 0.0, 5.0]])
+    np.testing.assert_array_equal(expand_angles(X, names, "raw"), X)
+    np.testing.assert_array_equal(expand_angles(X, names, "drop"), X[:, [0, 3]])
+    sc = expand_angles(X, names, "sincos")
+    assert sc.shape == (2, 6)
+    np.testing.assert_allclose(sc[:, 2:4], np.sin(X[:, 1:3]))
+    np.testing.assert_allclose(sc[:, 4:6], np.cos(X[:, 1:3]))
+    with pytest.raises(ValueError):
+        expand_angles(X, names, "degrees")
