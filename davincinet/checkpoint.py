@@ -146,10 +146,26 @@ def _restore_predictor(d: dict) -> DaVinciNetPredictor:
 def save_checkpoint(predictor, path) -> str:
     """Write a fitted :class:`DaVinciNetPredictor` or :class:`FusionKVE` to ``path`` (atomically).
 
+    The file is written to a temporary file in the same folder and renamed onto
+    ``path``, so a reader never sees a partial checkpoint; missing folders are made.
+
+    Parameters
+    ----------
+    predictor : DaVinciNetPredictor or FusionKVE
+        Fitted.
+    path : str or Path
+
     Returns
     -------
     str
         The path written.
+
+    Raises
+    ------
+    TypeError
+        ``predictor`` is of another class, or a hyperparameter cannot be stored.
+    sklearn.exceptions.NotFittedError
+        ``predictor`` is not fitted.
     """
     from sklearn.utils.validation import check_is_fitted
 

@@ -66,18 +66,20 @@ def attention_decode(Q: Optional[torch.Tensor], keys: Optional[torch.Tensor], y_
         The first ``y_dim`` outputs of a step are added to the previous target value
         (the last observed one, then the previous forecast): the decoder predicts
         each step's change.
-    W_d, b_d, v_d : Tensor or None
+    W_d, b_d, v_d : Tensor, shapes (q, 2n'), (q,), (1, q), or None
         Attention weights (None without attention).
-    W_e, b_e : Tensor
-        The target embedding (affine map of ``[y; c]``).
-    w_ih, w_hh, b_ih, b_hh : Tensor
-        The LSTM cell.
-    W_o, b_o : Tensor
+    W_e, b_e : Tensor, shapes (n', y_dim + q), (n',)
+        The target embedding (affine map of ``[y; c]``); q = 0 without attention.
+    w_ih, w_hh, b_ih, b_hh : Tensor, shapes (4n', n'), (4n', n'), (4n',), (4n',)
+        The LSTM cell (hidden n'), as in :class:`torch.nn.LSTMCell`.
+    W_o, b_o : Tensor, shapes (out, n' + q), (out,)
         The output layer on ``[d; c]``.
 
     Returns
     -------
     Tensor, shape (B, horizon, out)
+        The outputs of the ``horizon`` unrolled steps (after the increments are
+        added, when ``increments``).
     """
     B = y_hist.shape[0]
     T = y_hist.shape[1]

@@ -44,12 +44,13 @@ def input_attention_encode(x: torch.Tensor, W_e: torch.Tensor, b_e: torch.Tensor
     W_e, b_e : Tensor, shapes (T, 2n), (T,)
     U_e : Tensor, shape (T, T)
     v_e : Tensor, shape (1, T)
-    w_ih, w_hh, b_ih, b_hh : Tensor
-        The LSTM cell (hidden n).
+    w_ih, w_hh, b_ih, b_hh : Tensor, shapes (4n, l), (4n, n), (4n,), (4n,)
+        The LSTM cell (hidden n), as in :class:`torch.nn.LSTMCell`.
 
     Returns
     -------
     [H, alpha] : Tensors of shapes (B, T, n) and (B, T, l)
+        Hidden states and the attention weights of every step.
     """
     B = x.shape[0]
     T = x.shape[1]
@@ -157,6 +158,20 @@ class KeypointCNN(nn.Module):
         self.log_temperature = nn.Parameter(torch.zeros(1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Keypoints of a batch of frames.
+
+        Parameters
+        ----------
+        x : Tensor, shape (B, 3, S, S)
+            Float frames in [0, 1] (normalised here as ``(x - 0.5) / 0.25``).
+
+        Returns
+        -------
+        Tensor, shape (B, 3 * keypoints)
+            Expected horizontal positions u of every map, then vertical positions v
+            (both in [-1, 1]), then each map's maximum response. The softmax
+            temperature ``exp(log_temperature)`` is learned.
+        """
         f = self.conv((x - 0.5) / 0.25)  # (B, K, h, w)
         B, K, h, w = f.shape
         attn = torch.softmax(f.flatten(2) / torch.exp(self.log_temperature), dim=2).reshape(B, K, h, w)
@@ -212,7 +227,17 @@ class SceneEncoder(nn.Module):
         return torch.relu(self.project(x))
 
     def forward(self, emb: torch.Tensor) -> torch.Tensor:
-        """(B, T, m) embeddings -> (B, T, n_scene) hidden states."""
+        """The LSTM over a window of frame embeddings (state zero at the window's first row).
+
+        Parameters
+        ----------
+        emb : Tensor, shape (B, T, m)
+            Per-frame embeddings from :meth:`embed`.
+
+        Returns
+        -------
+        Tensor, shape (B, T, n_scene)
+        """
         return self.lstm(emb)[0]
 
 
@@ -249,6 +274,7 @@ class RoIEncoder(nn.Module):
 
     @property
     def out_features(self) -> int:
+        """Size of a step's hidden state, ``n_arms * hidden`` (the instruments' LSTMs side by side)."""
         return self.n_arms * self.hidden
 
     def embed(self, crops: torch.Tensor) -> torch.Tensor:
@@ -272,5 +298,16 @@ class RoIEncoder(nn.Module):
         return torch.relu(self.fc(x)).reshape(N, self.n_arms, self.features)
 
     def forward(self, emb: torch.Tensor) -> torch.Tensor:
-        """(B, T, n_arms, features) embeddings -> (B, T, n_arms * n_RoI) hidden states."""
+        """One LSTM per instrument over a window of crop embeddings, outputs concatenated.
+
+        Parameters
+        ----------
+        emb : Tensor, shape (B, T, n_arms, features)
+            Per-row crop embeddings from :meth:`embed`.
+
+        Returns
+        -------
+        Tensor, shape (B, T, n_arms * n_RoI)
+            Instrument k's hidden states in columns ``k * n_RoI .. (k + 1) * n_RoI - 1``.
+        """
         return torch.cat([lstm(emb[:, :, k])[0] for k, lstm in enumerate(self.lstms)], dim=2)

@@ -49,7 +49,20 @@ _FIT_MEMO: OrderedDict = OrderedDict()
 
 
 class CausalBlock(nn.Module):
-    """Two dilated causal convolutions with ReLU and dropout, plus a residual."""
+    """Two dilated causal convolutions with ReLU and dropout, plus a residual.
+
+    Input and output (B, C, T): each convolution's input is padded on the left only,
+    by ``(kernel_size - 1) * dilation`` steps, so step t sees steps <= t.
+
+    Parameters
+    ----------
+    channels : int
+        C, the input and output channels of both convolutions (so the residual adds).
+    kernel_size : int
+    dilation : int
+    dropout : float
+        Dropout after each ReLU while training.
+    """
 
     def __init__(self, channels: int, kernel_size: int, dilation: int, dropout: float):
         super().__init__()
@@ -89,7 +102,17 @@ class CausalTCN(nn.Module):
         self.receptive_field = 1 + 2 * (kernel_size - 1) * (2 ** levels - 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, T, n_in) -> logits (B, T, K)."""
+        """Per-frame logits of a batch of sequences.
+
+        Parameters
+        ----------
+        x : Tensor, shape (B, T, n_in)
+
+        Returns
+        -------
+        Tensor, shape (B, T, K)
+            The logits at row t depend on rows ``t - receptive_field + 1 .. t`` only.
+        """
         return self.out(self.blocks(self.inp(x.transpose(1, 2)))).transpose(1, 2)
 
 
@@ -112,6 +135,7 @@ class TCNStream:
         self.reset()
 
     def reset(self) -> None:
+        """Forget every kept input: the next :meth:`step` is row 0 (zeros before it)."""
         from collections import deque
 
         self.past = []
@@ -128,7 +152,17 @@ class TCNStream:
         return torch.einsum("ock,ck->o", conv.weight, taps) + conv.bias
 
     def step(self, u: torch.Tensor) -> torch.Tensor:
-        """Logits (K,) of the newest row from its inputs ``u`` (n_in,)."""
+        """Logits of the newest row from its inputs, after the rows of earlier steps.
+
+        Parameters
+        ----------
+        u : Tensor, shape (n_in,)
+            The row's (scaled) inputs, in the dtype of the net.
+
+        Returns
+        -------
+        Tensor, shape (K,)
+        """
         net = self.net
         x = F.linear(u, net.inp.weight[:, :, 0], net.inp.bias)
         for block, (p1, p2) in zip(net.blocks, self.past):
@@ -139,7 +173,19 @@ class TCNStream:
 
 
 def frame_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
-    """Mean cross-entropy over the labeled frames: logits (B, T, K), labels (B, T) with -1."""
+    """Mean cross-entropy over the labeled frames.
+
+    Parameters
+    ----------
+    logits : Tensor, shape (B, T, K)
+    labels : Tensor of int, shape (B, T)
+        ``UNLABELED`` (-1) for unlabeled frames and right padding; those are left out.
+
+    Returns
+    -------
+    Tensor, shape ()
+        Zero (still attached to the graph of ``logits``) when no frame is labeled.
+    """
     mask = labels != UNLABELED
     if not mask.any():
         return logits.sum() * 0.0
@@ -147,7 +193,26 @@ def frame_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
 
 
 def simplex_grid(n: int, step: float) -> np.ndarray:
-    """Every weight vector of ``n`` non-negative multiples of ``step`` summing to one, (G, n)."""
+    """Every weight vector of ``n`` non-negative multiples of ``step`` summing to one.
+
+    Parameters
+    ----------
+    n : int
+        Number of weights (modalities).
+    step : float
+        Grid step; ``1 / step`` must be a whole number.
+
+    Returns
+    -------
+    ndarray, shape (G, n)
+        G = C(k + n - 1, n - 1) vectors with k = 1 / step, in lexicographic order of
+        their multiples of ``step``.
+
+    Raises
+    ------
+    ValueError
+        ``step`` does not divide 1.
+    """
     k = int(round(1.0 / step))
     if k < 1 or abs(k * step - 1.0) > 1e-9:
         raise ValueError(f"weight_step must divide 1 (e.g. 0.1, 0.25), got {step}")
@@ -283,6 +348,12 @@ class FusionKVE(StateEstimator):
 
     @property
     def feature_key_(self) -> str:
+        """Name of the vision modality's per-frame features in ``Trial.features``.
+
+        For example ``"small-cnn@64"`` (:func:`davincinet.vision.feature_key` of
+        ``backbone`` and ``image_size``). Defined before fitting, despite the trailing
+        underscore.
+        """
         from .vision import feature_key
 
         return feature_key(self.backbone, self.image_size)
@@ -333,6 +404,18 @@ class FusionKVE(StateEstimator):
         joint model, the state-only model and the estimator method of one fold all
         fit the same estimator) is copied from memory instead: training is
         deterministic, so the result is the same.
+
+        Parameters
+        ----------
+        train : TrialSet
+            The training users; the scalers and the nets are fit on them.
+        valid : TrialSet, optional
+            A validation user: early stopping and the fusion weights. Without it (or
+            when empty) every net trains ``epochs`` epochs and the weights are equal.
+
+        Returns
+        -------
+        self
         """
         limit_threads()
         check_finite(train, "FusionKVE")
@@ -470,6 +553,20 @@ class FusionKVE(StateEstimator):
         so a model trained on them sees beliefs as noisy as on a new user. The
         fusion weights of this (fitted) estimator are used for every group.
         ``n_splits < 2`` (or fewer users) returns this estimator's in-sample beliefs.
+
+        Parameters
+        ----------
+        train : TrialSet
+            The training users this estimator was fit on.
+        valid : TrialSet or None
+            The validation user each inner estimator early-stops on (as in :meth:`fit`).
+        n_splits : int
+            Groups of users (at most one per user).
+
+        Returns
+        -------
+        list of ndarray, each of shape (T, K)
+            One per trial of ``train``, in its order.
         """
         check_is_fitted(self)
         users = train.users()

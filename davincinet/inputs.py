@@ -25,7 +25,17 @@ ANGLE_MODES = ("sincos", "raw", "drop")
 # ---------------------------------------------------------------------- layout
 @dataclass(frozen=True)
 class InputLayout:
-    """What a fitted model expects of its data (checked at predict and load time)."""
+    """What a fitted model expects of its data (checked at predict and load time).
+
+    Attributes
+    ----------
+    kinematic_names, target_names, state_names : tuple of str
+        The trials' kinematic series (l), target variables (r) and states (K), in order.
+    event_names : tuple of str or None
+        The system events; None when the data has none.
+    rate_hz : float
+        Sampling rate of the rows.
+    """
 
     kinematic_names: tuple
     target_names: tuple
@@ -35,11 +45,13 @@ class InputLayout:
 
     @classmethod
     def of(cls, trials: TrialSet) -> "InputLayout":
+        """The layout of a :class:`~dvbase.data.TrialSet` (its names and rate)."""
         ev = trials.event_names
         return cls(tuple(trials.kinematic_names), tuple(trials.target_names), tuple(trials.state_names),
                    None if ev is None else tuple(ev), float(trials.rate_hz))
 
     def to_dict(self) -> dict:
+        """Plain lists of str, None and a float (what a checkpoint stores); :meth:`from_dict` inverts it."""
         return {"kinematic_names": list(self.kinematic_names), "target_names": list(self.target_names),
                 "state_names": list(self.state_names),
                 "event_names": None if self.event_names is None else list(self.event_names),
@@ -47,6 +59,7 @@ class InputLayout:
 
     @classmethod
     def from_dict(cls, d: dict) -> "InputLayout":
+        """The layout :meth:`to_dict` wrote (lists become tuples again)."""
         ev = d.get("event_names")
         return cls(tuple(d["kinematic_names"]), tuple(d["target_names"]), tuple(d["state_names"]),
                    None if ev is None else tuple(ev), float(d["rate_hz"]))
@@ -88,6 +101,20 @@ class Standardizer:
 
     @classmethod
     def fit(cls, X: np.ndarray, min_std: float = 1e-6) -> "Standardizer":
+        """Column means and standard deviations of training rows.
+
+        Parameters
+        ----------
+        X : ndarray, shape (R, ...)
+            Training rows; the trailing axes are flattened into d columns.
+        min_std : float, default 1e-6
+            Floor of each std, so that a constant column is not divided by zero.
+
+        Raises
+        ------
+        ValueError
+            ``X`` has no rows.
+        """
         X = np.asarray(X, dtype=np.float64).reshape(len(X), -1)
         if len(X) == 0:
             raise ValueError("cannot fit a scaler on zero rows")
@@ -99,10 +126,12 @@ class Standardizer:
         return ((X.reshape(len(X), -1) - self.mean) / self.std).reshape(shape)
 
     def to_dict(self) -> dict:
+        """``mean`` and ``std`` as lists (what a checkpoint stores); :meth:`from_dict` inverts it."""
         return {"mean": self.mean.tolist(), "std": self.std.tolist()}
 
     @classmethod
     def from_dict(cls, d: dict) -> "Standardizer":
+        """The scaler :meth:`to_dict` wrote (float64 arrays, shape (d,))."""
         return cls(np.asarray(d["mean"], dtype=np.float64), np.asarray(d["std"], dtype=np.float64))
 
 
@@ -138,7 +167,17 @@ def expand_angles(kinematics: np.ndarray, names, mode: str = "sincos") -> np.nda
 
 
 def check_finite(trials: TrialSet, what: str) -> None:
-    """Raise a ValueError naming the trial, field, row and column of a NaN input."""
+    """Raise a ValueError naming the trial, field, row and column of a non-finite input.
+
+    Only ``kinematics`` and ``targets`` are checked (NaN or +-inf); the first bad
+    value found is reported.
+
+    Parameters
+    ----------
+    trials : TrialSet
+    what : str
+        Who is checking (put in the message).
+    """
     for tr in trials:
         for field in ("kinematics", "targets"):
             a = getattr(tr, field)
@@ -173,7 +212,20 @@ def trial_offsets(trials: TrialSet) -> np.ndarray:
 
 
 def concat_rows(trials: TrialSet, fn) -> np.ndarray:
-    """``fn(trial)`` (T, ...) of every trial, concatenated over trials."""
+    """``fn(trial)`` of every trial, concatenated over trials along rows.
+
+    Parameters
+    ----------
+    trials : TrialSet
+    fn : callable
+        ``fn(trial)`` -> array of shape (T, ...), one entry per row of the trial.
+
+    Returns
+    -------
+    ndarray, shape (R, ...)
+        R = the total rows of ``trials``, in trial order (row ``trial_offsets(trials)[k]``
+        is the first of trial k); shape (0,) when ``trials`` is empty.
+    """
     parts = [np.asarray(fn(t)) for t in trials]
     return np.concatenate(parts, axis=0) if parts else np.empty((0,))
 
@@ -203,7 +255,26 @@ class RowTable:
 
     @classmethod
     def build(cls, trials: TrialSet, trial_index, t, t_obs: int, arrays: dict) -> "RowTable":
-        """Windows of ``t_obs`` rows ending at rows ``t`` of trials ``trial_index``."""
+        """Windows of ``t_obs`` rows ending at rows ``t`` of trials ``trial_index``.
+
+        Parameters
+        ----------
+        trials : TrialSet
+            The trials whose rows ``arrays`` holds, in the same order.
+        trial_index : array_like of int, shape (N,)
+            Trial of each window (index into ``trials``).
+        t : array_like of int, shape (N,)
+            Last observed row of each window, within its trial.
+        t_obs : int
+            Observed rows per window.
+        arrays : dict of str to ndarray
+            Per-row inputs, each of shape (R, ...) (see the class docstring).
+
+        Returns
+        -------
+        RowTable
+            ``states`` read from ``trials`` (as int64), ``starts = offsets[trial_index] + t - t_obs + 1``.
+        """
         offsets = trial_offsets(trials)
         starts = offsets[np.asarray(trial_index)] + np.asarray(t) - int(t_obs) + 1
         states = concat_rows(trials, lambda tr: tr.states).astype(np.int64)
@@ -217,7 +288,21 @@ class RowTable:
         return self.starts[idx, None] + np.arange(self.t_obs)
 
     def future_rows(self, idx, horizon: int) -> np.ndarray:
-        """Global rows of the next ``horizon`` steps of windows ``idx``, shape (B, H)."""
+        """Global rows of the next ``horizon`` steps of windows ``idx``, shape (B, H).
+
+        Parameters
+        ----------
+        idx : ndarray of int, shape (B,)
+            Windows.
+        horizon : int
+            H, the steps after each window's last observed row.
+
+        Returns
+        -------
+        ndarray of int, shape (B, H)
+            Not checked against the trial's end: the caller builds the windows so that
+            they have ``horizon`` rows left (training targets only).
+        """
         return self.starts[idx, None] + self.t_obs + np.arange(horizon)
 
 
@@ -227,6 +312,28 @@ def displacement_scale(pos_rows: np.ndarray, offsets: np.ndarray, lengths: np.nd
 
     The root mean square over every row t and step h = 1..horizon inside a trial;
     the trajectory decoder's targets and history are divided by it.
+
+    Parameters
+    ----------
+    pos_rows : ndarray, shape (R, r)
+        Positions of the training trials' rows, concatenated (:func:`concat_rows`).
+    offsets : ndarray of int, shape (n_trials,)
+        First row of each trial in ``pos_rows`` (:func:`trial_offsets`).
+    lengths : ndarray of int, shape (n_trials,)
+        Rows of each trial.
+    horizon : int
+        Largest step h (a trial of L rows contributes steps up to ``L - 1``).
+    min_scale : float, default 1e-3
+        Floor of each variable's scale (a variable that never moves).
+
+    Returns
+    -------
+    ndarray, shape (r,)
+
+    Raises
+    ------
+    ValueError
+        No trial has two rows (or ``horizon < 1``).
     """
     sq, n = 0.0, 0
     for o, L in zip(offsets, lengths):
@@ -246,6 +353,30 @@ def step_scale(pos_rows: np.ndarray, offsets: np.ndarray, lengths: np.ndarray, h
 
     Pooled over training rows and variables: how far a step's target typically is in
     the decoder's units (small for h = 1, large for h = horizon).
+
+    Parameters
+    ----------
+    pos_rows : ndarray, shape (R, r)
+        Positions of the training trials' rows, concatenated (:func:`concat_rows`).
+    offsets : ndarray of int, shape (n_trials,)
+        First row of each trial in ``pos_rows`` (:func:`trial_offsets`).
+    lengths : ndarray of int, shape (n_trials,)
+        Rows of each trial.
+    horizon : int
+        Steps h = 1..horizon.
+    scale : ndarray, shape (r,)
+        Per-variable scale the displacements are divided by (:func:`displacement_scale`).
+    min_scale : float, default 1e-3
+        Floor of each step's scale.
+
+    Returns
+    -------
+    ndarray, shape (horizon,)
+
+    Raises
+    ------
+    ValueError
+        Some step h has no pair of rows in any trial (every trial has at most h rows).
     """
     sq, n = np.zeros(horizon), np.zeros(horizon)
     for o, L in zip(offsets, lengths):
@@ -259,5 +390,16 @@ def step_scale(pos_rows: np.ndarray, offsets: np.ndarray, lengths: np.ndarray, h
 
 
 def labeled(states: np.ndarray) -> np.ndarray:
-    """Mask of labeled frames."""
+    """Mask of labeled frames (label other than ``UNLABELED``).
+
+    Parameters
+    ----------
+    states : ndarray of int, shape (...)
+        State labels, any shape (e.g. (T,) or (B, H)).
+
+    Returns
+    -------
+    ndarray of bool, shape (...)
+        The shape of ``states``.
+    """
     return states != UNLABELED

@@ -120,10 +120,16 @@ class ModelConfig:
         return tuple(e for e in ENCODERS if e in used)
 
     def to_dict(self) -> dict:
+        """Every field by name (:func:`dataclasses.asdict`); :meth:`from_dict` inverts it."""
         return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "ModelConfig":
+        """The config :meth:`to_dict` wrote.
+
+        The tuple fields come back as tuples (a checkpoint stores them as lists), so
+        that the config compares and hashes like the original.
+        """
         d = dict(d)
         for k in ("trajectory_inputs", "state_inputs", "roi_channels"):
             if d.get(k) is not None:
@@ -172,11 +178,32 @@ class DaVinciNet(nn.Module):
 
     # ------------------------------------------------------------------ pieces
     def embed_scene(self, frames: torch.Tensor) -> torch.Tensor:
-        """Per-frame scene input (N, ...) -> (N, m)."""
+        """Per-frame scene embeddings (:meth:`~davincinet.encoders.SceneEncoder.embed`).
+
+        Parameters
+        ----------
+        frames : Tensor, shape (N, 3, S, S) or (N, scene_in)
+            uint8 frames when the config has a ``scene_backbone``, else precomputed
+            (scaled) per-frame features.
+
+        Returns
+        -------
+        Tensor, shape (N, m)
+        """
         return self.scene.embed(frames)
 
     def embed_roi(self, crops: torch.Tensor) -> torch.Tensor:
-        """Per-row crops (N, n_arms, 3, S, S) -> (N, n_arms, features)."""
+        """Per-row RoI crop embeddings (:meth:`~davincinet.encoders.RoIEncoder.embed`).
+
+        Parameters
+        ----------
+        crops : Tensor, shape (N, n_arms, 3, S, S)
+            uint8 crops around each instrument's end-effector, S = ``roi_size``.
+
+        Returns
+        -------
+        Tensor, shape (N, n_arms, roi_features)
+        """
         return self.roi.embed(crops)
 
     def encode(self, batch: dict, compiled: bool = False) -> dict:
@@ -200,7 +227,22 @@ class DaVinciNet(nn.Module):
         return H
 
     def feature_tensor(self, H: dict, inputs: tuple) -> torch.Tensor | None:
-        """Q: the hidden states of ``inputs`` concatenated over features, (B, T, q)."""
+        """Q: the hidden states of ``inputs`` concatenated over features, (B, T, q).
+
+        Parameters
+        ----------
+        H : dict of str to Tensor
+            Hidden states of :meth:`encode`, each of shape (B, T, n_e).
+        inputs : tuple of str
+            Encoders to stack, in :data:`ENCODERS` order (the config's
+            ``trajectory_inputs`` or ``state_inputs``).
+
+        Returns
+        -------
+        Tensor, shape (B, T, q), or None
+            q = the sum of the encoders' sizes; dropout ``config.dropout`` applied
+            while training. None when ``inputs`` is empty (a decoder without attention).
+        """
         if not inputs:
             return None
         return F.dropout(torch.cat([H[e] for e in inputs], dim=2), self.config.dropout, self.training)

@@ -173,6 +173,7 @@ class OnlineEstimator:
         self.reset()
 
     def reset(self) -> None:
+        """Forget every row: the next :meth:`step` is row 0 of a new recording."""
         self.first_targets = None  # positions are relative to the first row of a recording
         for stream in self.streams.values():
             stream.reset()
@@ -188,8 +189,14 @@ class OnlineEstimator:
             Needed for the vision modality (unless ``vision_features`` is given).
         events : ndarray, shape (e,), optional
             Needed for the events modality.
-        vision_features : ndarray, optional
-            This frame's backbone features, when the caller computed them already.
+        vision_features : ndarray, shape (F,), optional
+            This frame's backbone features (unscaled, as ``frame_features`` stores
+            them), when the caller computed them already; then ``frame`` is not read.
+
+        Returns
+        -------
+        ndarray, shape (K,)
+            The fused belief ``sum_m w_m p_m`` over the estimator's modalities.
         """
         est = self.est
         row = {}
@@ -269,6 +276,7 @@ class OnlinePredictor:
 
     @property
     def needs_frames(self) -> bool:
+        """Whether :meth:`step` needs every tick's frame (scene or RoI encoder, or a vision estimator)."""
         return self.uses_scene or self.uses_roi or (
             self.estimator is not None and self.estimator.vision is not None)
 

@@ -53,7 +53,20 @@ from .training import (LOGVAR_RANGE, chunked_batches, fit_module, limit_threads,
 
 @dataclass(frozen=True)
 class Variant:
-    """Wiring of one ablation row (see the module docstring)."""
+    """Wiring of one ablation row (see the module docstring).
+
+    Attributes
+    ----------
+    trajectory : tuple of str or None
+        Encoders the trajectory decoder attends over; None: no trajectory decoder.
+    state : tuple of str or None
+        Encoders the state decoder attends over (``()``: none); None: no state decoder.
+    history : bool
+        The state decoder reads the causal estimator's belief history.
+    estimator : tuple of str or None
+        Modalities of the default :class:`~davincinet.fusion.FusionKVE` estimator
+        (``events`` is dropped when the data has none); None: no estimator.
+    """
 
     trajectory: tuple | None
     state: tuple | None
@@ -62,10 +75,12 @@ class Variant:
 
     @property
     def tasks(self) -> tuple:
+        """The forecasts the row makes: ``"trajectory"`` and/or ``"state"``, one per decoder."""
         return tuple(t for t, d in ((TRAJECTORY, self.trajectory), (STATE, self.state)) if d is not None)
 
     @property
     def encoders(self) -> set:
+        """Encoders any decoder uses (a subset of ``{"scene", "roi", "kin"}``)."""
         return set(self.trajectory or ()) | set(self.state or ())
 
 
@@ -232,10 +247,20 @@ class DaVinciNetPredictor(JointPredictor):
 
     @property
     def tasks(self) -> tuple:
+        """The forecasts of this ``variant`` (:attr:`Variant.tasks`).
+
+        A property, unlike the base class attribute, because it depends on the
+        ``variant`` hyperparameter.
+        """
         return self._variant().tasks
 
     @property
     def needs_video(self) -> bool:
+        """Whether ``fit`` and ``predict`` need the trials' video.
+
+        True when the variant has a scene or RoI encoder, or its state estimator
+        (``estimator``, or the default one) reads the ``vision`` modality.
+        """
         v = self._variant()
         est = self._estimator_template()
         return bool(v.encoders & {"scene", "roi"}) or (est is not None and "vision" in est.modalities)
@@ -404,7 +429,26 @@ class DaVinciNetPredictor(JointPredictor):
 
     # ------------------------------------------------------------ fit
     def fit(self, train: TrialSet, valid: TrialSet | None = None) -> "DaVinciNetPredictor":
-        """Train on ``train`` (early stopping on ``valid`` when given)."""
+        """Train on ``train`` (early stopping on ``valid`` when given).
+
+        Fits, in order: the state estimator (when the variant reads its history) and
+        its cross-fitted beliefs on ``train``; the scalers (kinematics, scene
+        features) and the position scales ``pos_scale_``, ``step_scale_`` and
+        ``inc_scale_`` on ``train``; then the model, with Adam and early stopping on
+        ``valid``'s joint loss.
+
+        Parameters
+        ----------
+        train : TrialSet
+            The training users.
+        valid : TrialSet, optional
+            A validation user (early stopping, and the estimator's own validation);
+            None or empty: ``epochs`` epochs, no early stopping.
+
+        Returns
+        -------
+        self
+        """
         limit_threads()
         self._check_params()
         v = self._variant()
@@ -557,7 +601,30 @@ class DaVinciNetPredictor(JointPredictor):
         return {k: np.concatenate(v) for k, v in parts.items() if v}
 
     def predict_trajectory(self, windows, horizon) -> TrajectoryForecast:
-        """Forecast end-effector positions (mm), ``mean`` (N, H, r), ``cov`` with the probabilistic head."""
+        """Forecast end-effector positions (mm), ``mean`` (N, H, r), ``cov`` with the probabilistic head.
+
+        Parameters
+        ----------
+        windows : dvbase.data.Windows
+            N observation windows with ``t_obs`` >= this predictor's (the model reads
+            the last ``t_obs`` rows); only rows up to each window's last observed one
+            are read.
+        horizon : int
+            H, at most the training ``horizon``.
+
+        Returns
+        -------
+        TrajectoryForecast
+            ``mean`` (N, H, r) and, with ``probabilistic``, a diagonal ``cov`` (N, H, r, r).
+
+        Raises
+        ------
+        TypeError
+            The variant has no trajectory decoder.
+        ValueError
+            ``horizon`` or ``windows.t_obs`` out of range, or the windows' layout
+            differs from the training data's.
+        """
         out = self._forecast(windows, horizon, TRAJECTORY)
         h, r = check_horizon(horizon), len(self.target_names_)
         if not out:
@@ -571,7 +638,30 @@ class DaVinciNetPredictor(JointPredictor):
         return TrajectoryForecast(mean, cov, self.target_names_)
 
     def predict_states(self, windows, horizon) -> StateForecast:
-        """Forecast state distributions, ``probs`` (N, H, K)."""
+        """Forecast state distributions, ``probs`` (N, H, K).
+
+        Parameters
+        ----------
+        windows : dvbase.data.Windows
+            N observation windows with ``t_obs`` >= this predictor's; only rows up to
+            each window's last observed one are read.
+        horizon : int
+            H, at most the training ``horizon``.
+
+        Returns
+        -------
+        StateForecast
+            ``probs`` (N, H, K): the softmax of the model's state logits
+            (:meth:`~davincinet.model.DaVinciNet.forward`).
+
+        Raises
+        ------
+        TypeError
+            The variant has no state decoder.
+        ValueError
+            ``horizon`` or ``windows.t_obs`` out of range, or the windows' layout
+            differs from the training data's.
+        """
         out = self._forecast(windows, horizon, STATE)
         h, K = check_horizon(horizon), len(self.state_names_)
         if not out:

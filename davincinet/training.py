@@ -65,9 +65,13 @@ def trajectory_loss(out: torch.Tensor, y: torch.Tensor, probabilistic: bool,
     y : Tensor, shape (B, H, r)
     probabilistic : bool
         ``out`` holds means and log-variances: Gaussian NLL.
-    step_weights : Tensor, shape (H,), optional
-        Weight of each step's squared error (not used by the NLL, which scales
-        itself by the predicted variances).
+    step_weights : Tensor, shape (H',), optional
+        Weight of each step's squared error, H' >= H (the first H are used; not used
+        by the NLL, which scales itself by the predicted variances).
+
+    Returns
+    -------
+    Tensor, shape ()
     """
     r = y.shape[2]
     if probabilistic:
@@ -87,6 +91,11 @@ def state_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
     ----------
     logits : Tensor, shape (B, H, K)
     labels : Tensor of int, shape (B, H); -1 = unlabeled
+
+    Returns
+    -------
+    Tensor, shape ()
+        A step with no labeled window contributes zero.
     """
     B, H, K = logits.shape
     ce = F.cross_entropy(logits.reshape(B * H, K), labels.reshape(B * H).clamp(min=0),
@@ -114,6 +123,7 @@ class FitHistory:
     stopped_early: bool = False
 
     def to_dict(self) -> dict:
+        """The fields as plain lists and scalars (what a checkpoint stores); ``FitHistory(**d)`` inverts it."""
         return {"train_loss": list(self.train_loss), "valid_loss": list(self.valid_loss),
                 "best_epoch": self.best_epoch, "stopped_early": self.stopped_early}
 
@@ -138,12 +148,29 @@ def fit_module(module: torch.nn.Module, *, batches: Callable[[np.random.Generato
         ``valid_fn()`` -> validation loss (called in eval mode, without gradients).
     epochs : int
         At most this many passes.
+    lr : float
+        Adam's learning rate.
+    weight_decay : float
+        Adam's (L2) weight decay.
     patience : int
         Stop after this many epochs without a better validation loss.
+    grad_clip : float or None, default 1.0
+        Clip the gradients' total norm to this before each step; None or 0: no clipping.
     seed : int
         Seeds the batch order.
     progress : bool
         A tqdm bar over epochs with the losses.
+    desc : str
+        Label of the bar and of the error raised on a non-finite loss.
+
+    Returns
+    -------
+    FitHistory
+
+    Raises
+    ------
+    FloatingPointError
+        A training loss is NaN or infinite.
     """
     from tqdm import tqdm
 
@@ -198,7 +225,21 @@ def fit_module(module: torch.nn.Module, *, batches: Callable[[np.random.Generato
 
 
 def shuffled_batches(n: int, batch_size: int, rng: np.random.Generator):
-    """Index arrays of a random permutation of ``range(n)`` cut into batches."""
+    """Index arrays of a random permutation of ``range(n)`` cut into batches.
+
+    Parameters
+    ----------
+    n : int
+        Number of items.
+    batch_size : int
+        Items per batch (the last batch may be smaller).
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    list of ndarray of int, each of shape (M,)
+        Every index once; M = ``batch_size``, except for the last batch.
+    """
     order = rng.permutation(n)
     return [order[s:s + batch_size] for s in range(0, n, batch_size)]
 
@@ -210,6 +251,23 @@ def chunked_batches(n: int, batch_size: int, chunk: int, rng: np.random.Generato
     fraction of the frame embeddings of a batch of scattered windows (what makes
     training a backbone end to end affordable on a CPU). ``chunk <= 1`` is
     :func:`shuffled_batches`.
+
+    Parameters
+    ----------
+    n : int
+        Number of items (windows, in row order).
+    batch_size : int
+        Items per batch: ``max(1, batch_size // chunk)`` runs are joined.
+    chunk : int
+        Run length. The runs' boundaries start at a random offset each call, so
+        the same windows are not always batched together.
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    list of ndarray of int, each of shape (M,)
+        Every index once; M <= ``max(1, batch_size // chunk) * chunk`` (the runs
+        cut at 0 and at ``n``, and the last batch, may be shorter).
     """
     if chunk <= 1:
         return shuffled_batches(n, batch_size, rng)

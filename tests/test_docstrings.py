@@ -39,64 +39,11 @@ import pytest
 
 PACKAGES = ("dvbase", "davincinet", "benchmarks")
 
-# Gaps in davincinet/*.py outside vision/, which the model engineer is still editing
-# (issue 5). Each entry is an exact public name that breaks the rule today; the test
-# expects it to fail (strict), so fixing a docstring means deleting its line here.
-# To be emptied once those files are free.
-EXPECTED_GAPS: set[str] = {
-    "davincinet.checkpoint.save_checkpoint",  # no Parameters section
-    "davincinet.decoders.attention_decode",  # array entry without a shape, array parameter without a shape
-    "davincinet.encoders.KeypointCNN.forward",  # array parameter without a shape, array return without a shape
-    "davincinet.encoders.RoIEncoder.forward",  # array parameter without a shape
-    "davincinet.encoders.RoIEncoder.out_features",  # no docstring
-    "davincinet.encoders.SceneEncoder.forward",  # array parameter without a shape
-    "davincinet.encoders.input_attention_encode",  # array entry without a shape, array parameter without a shape
-    "davincinet.fusion.CausalBlock",  # constructor parameters undocumented
-    "davincinet.fusion.CausalTCN.forward",  # array parameter without a shape
-    "davincinet.fusion.FusionKVE.crossfit_beliefs",  # no Parameters section
-    "davincinet.fusion.FusionKVE.feature_key_",  # no docstring
-    "davincinet.fusion.FusionKVE.fit",  # no Parameters section
-    "davincinet.fusion.TCNStream.reset",  # no docstring
-    "davincinet.fusion.TCNStream.step",  # array parameter without a shape
-    "davincinet.fusion.frame_loss",  # no Parameters section, array parameter without a shape
-    "davincinet.fusion.simplex_grid",  # no Parameters section
-    "davincinet.inputs.InputLayout",  # constructor parameters undocumented
-    "davincinet.inputs.InputLayout.from_dict",  # no docstring
-    "davincinet.inputs.InputLayout.of",  # no docstring
-    "davincinet.inputs.InputLayout.to_dict",  # no docstring
-    "davincinet.inputs.RowTable.build",  # no Parameters section
-    "davincinet.inputs.RowTable.future_rows",  # no Parameters section
-    "davincinet.inputs.Standardizer.fit",  # no docstring
-    "davincinet.inputs.Standardizer.from_dict",  # no docstring
-    "davincinet.inputs.Standardizer.to_dict",  # no docstring
-    "davincinet.inputs.check_finite",  # no Parameters section
-    "davincinet.inputs.concat_rows",  # no Parameters section
-    "davincinet.inputs.displacement_scale",  # no Parameters section, array parameter without a shape
-    "davincinet.inputs.labeled",  # array parameter without a shape, array return without a shape
-    "davincinet.inputs.step_scale",  # no Parameters section, array parameter without a shape
-    "davincinet.model.DaVinciNet.embed_roi",  # array parameter without a shape
-    "davincinet.model.DaVinciNet.embed_scene",  # array parameter without a shape
-    "davincinet.model.DaVinciNet.feature_tensor",  # no Parameters section
-    "davincinet.model.ModelConfig.from_dict",  # no docstring
-    "davincinet.model.ModelConfig.to_dict",  # no docstring
-    "davincinet.online.OnlineEstimator.reset",  # no docstring
-    "davincinet.online.OnlineEstimator.step",  # array entry without a shape
-    "davincinet.online.OnlinePredictor.needs_frames",  # no docstring
-    "davincinet.predictors.DaVinciNetPredictor.fit",  # no Parameters section
-    "davincinet.predictors.DaVinciNetPredictor.needs_video",  # no docstring
-    "davincinet.predictors.DaVinciNetPredictor.predict_states",  # no Parameters section
-    "davincinet.predictors.DaVinciNetPredictor.predict_trajectory",  # no Parameters section
-    "davincinet.predictors.DaVinciNetPredictor.tasks",  # no docstring
-    "davincinet.predictors.Variant",  # constructor parameters undocumented
-    "davincinet.predictors.Variant.encoders",  # no docstring
-    "davincinet.predictors.Variant.tasks",  # no docstring
-    "davincinet.training.FitHistory.to_dict",  # no docstring
-    "davincinet.training.chunked_batches",  # no Parameters section
-    "davincinet.training.fit_module",  # Parameters incomplete
-    "davincinet.training.shuffled_batches",  # no Parameters section
-    "davincinet.training.state_loss",  # array return without a shape
-    "davincinet.training.trajectory_loss",  # array return without a shape
-}
+# Gaps in files another engineer is still editing: exact public names that break the
+# rule today, expected to fail (strict), so fixing a docstring means deleting its line
+# here. Empty: every public name follows the rule (the davincinet gaps of issue 5 are
+# documented). Add a name only for a file someone else is editing, with a comment why.
+EXPECTED_GAPS: set[str] = set()
 
 SECTIONS = {
     "Parameters", "Returns", "Yields", "Receives", "Other Parameters", "Raises", "Warns",
