@@ -263,7 +263,7 @@ class FusionKVE(StateEstimator):
         Size of each :class:`CausalTCN`.
     epochs, batch_size, lr, weight_decay, patience :
         Adam on whole training trials (``batch_size`` trials per step), early
-        stopping on the validation user's cross-entropy.
+        stopping on the validation user (see ``stop_on``).
     weight_step : float, default 0.1
         Grid step of the fusion-weight search.
     backbone : str, default "small-cnn"
@@ -272,8 +272,9 @@ class FusionKVE(StateEstimator):
         Its input side (the backbone's default).
     backbone_weights : str, optional
         Weights file for the backbone (``vgg16`` needs one).
-    angles : {"sincos", "raw"}, default "sincos"
-        Euler-angle inputs as sine and cosine, or as they are.
+    angles : {"sincos", "raw", "drop"}, default "sincos"
+        Euler-angle inputs as sine and cosine, as they are, or left out
+        (:func:`davincinet.inputs.expand_angles`).
     positions : {"relative", True, False}, default "relative"
         The kinematics modality also reads the tool-tip positions (``targets``):
         relative to the trial's first row (which removes each setup's offset), as
@@ -419,6 +420,8 @@ class FusionKVE(StateEstimator):
         """
         limit_threads()
         check_finite(train, "FusionKVE")
+        if valid is not None:
+            check_finite(valid, "FusionKVE")
         mods = self._resolve_modalities(train)
         key = self._memo_key(train, valid if valid is not None and len(valid) else None, mods)
         if key in _FIT_MEMO:

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from dvbase.data import TrialSet, Windows
-from dvbase.data.trial import UNLABELED
 
 EULER_NAME = re.compile(r"^e[xyz]\d+$")
 """Kinematic names of Euler angles (the JIGSAWS loader's ``rotation="euler"``)."""
@@ -387,19 +386,3 @@ def step_scale(pos_rows: np.ndarray, offsets: np.ndarray, lengths: np.ndarray, h
     if not n.all():
         raise ValueError(f"trials too short to fit the step scales of horizon {horizon}")
     return np.maximum(np.sqrt(sq / n), min_scale)
-
-
-def labeled(states: np.ndarray) -> np.ndarray:
-    """Mask of labeled frames (label other than ``UNLABELED``).
-
-    Parameters
-    ----------
-    states : ndarray of int, shape (...)
-        State labels, any shape (e.g. (T,) or (B, H)).
-
-    Returns
-    -------
-    ndarray of bool, shape (...)
-        The shape of ``states``.
-    """
-    return states != UNLABELED

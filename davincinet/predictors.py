@@ -455,6 +455,7 @@ class DaVinciNetPredictor(JointPredictor):
         check_finite(train, "DaVinciNetPredictor")
         self._check_video(train, "training users")
         if valid is not None and len(valid):
+            check_finite(valid, "DaVinciNetPredictor")
             self._check_video(valid, "validation user")
         else:
             valid = None

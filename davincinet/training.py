@@ -80,6 +80,9 @@ def trajectory_loss(out: torch.Tensor, y: torch.Tensor, probabilistic: bool,
         return per.mean(dim=(0, 2)).sum()
     per = ((out - y) ** 2).mean(dim=(0, 2))
     if step_weights is not None:
+        if step_weights.ndim != 1 or step_weights.shape[0] < per.shape[0]:
+            raise ValueError(f"step_weights has shape {tuple(step_weights.shape)}; it needs one weight "
+                             f"for each of the {per.shape[0]} horizon steps")
         per = per * step_weights[:per.shape[0]]
     return per.sum()
 

@@ -181,6 +181,11 @@ def test_losses():
     labels = torch.tensor([[0, 1, -1], [2, -1, -1]])
     # uniform logits: log 4 per labeled frame, averaged per step, steps summed (the last step has none)
     assert float(state_loss(logits, labels)) == pytest.approx(2 * np.log(4))
+    # step weights scale each step's error; more weights than steps use the first H
+    w = torch.tensor([1.0, 2.0, 3.0, 4.0])
+    assert float(trajectory_loss(out, y, False, w)) == pytest.approx(6.0)
+    with pytest.raises(ValueError, match="one weight"):
+        trajectory_loss(out, y, False, w[:2])
 
 
 def test_causal_tcn_is_causal_and_its_stream_form_agrees():

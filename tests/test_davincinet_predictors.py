@@ -111,6 +111,8 @@ def test_bad_input_gets_clear_errors(cache, check_data):
                                                             t.kinematics), missing_ok=True))
     with pytest.raises(ValueError, match="row 3"):
         tiny("kin", cache).fit(nan)
+    with pytest.raises(ValueError, match="row 3"):  # the validation user is checked as well
+        tiny("kin", cache).fit(train, nan)
     with pytest.raises(TypeError, match="does not forecast trajectory"):
         tiny("state-est", cache).fit(train).predict_trajectory(w10, 5)
 
