@@ -423,7 +423,14 @@ def _clean_partial(out: Path) -> None:
                     pass
 
 
-def _manifest(plan: RunPlan, status: str, t0: float, failed: dict, executor_name: str) -> dict:
+def _source_state() -> dict:
+    """The git commit and dirty flag of the code as it is now (read when a run starts)."""
+    return {"git_commit": _git_commit(),
+            "git_dirty": bool(_git("status", "--porcelain", "--untracked-files=no"))}
+
+
+def _manifest(plan: RunPlan, status: str, t0: float, failed: dict, executor_name: str,
+              source: dict) -> dict:
     cfg, trials = plan.config, plan.trials
     summary = trials.summary()
     jobs = {}
@@ -449,8 +456,7 @@ def _manifest(plan: RunPlan, status: str, t0: float, failed: dict, executor_name
                                 "event_names", "video", "quirks")}},
         "seed": cfg.seed,
         "jobs_total": len(plan.jobs), "jobs_done": done,
-        "versions": _versions(), "git_commit": _git_commit(),
-        "git_dirty": bool(_git("status", "--porcelain", "--untracked-files=no")),
+        "versions": _versions(), **source,
         "host": _host(), "executor": executor_name, "cache_dir": str(plan.cache_dir),
         "timings_s": {"this_execution": round(time.time() - t0, 3),
                       "jobs": {k: v.get("total_s") for k, v in jobs.items()}},
@@ -499,6 +505,7 @@ def execute(plan: RunPlan) -> Path:
     from .report import write_report
 
     t0 = time.time()
+    source = _source_state()  # the code this process imported, not what the tree holds when it ends
     cfg, out = plan.config, plan.out
     executor = make_executor(cfg.executor, cfg.jobs)  # may raise ConfigError: nothing written yet
     executor_name = cfg.executor if cfg.executor != "local" else f"local (jobs={cfg.jobs})"
@@ -514,7 +521,7 @@ def execute(plan: RunPlan) -> Path:
         log.info("run %s: %d jobs, %d to do (%s), dataset %s %s", out, len(plan.jobs), len(pending),
                  executor_name, plan.trials.name, plan.trials.fingerprint()[:12])
         atomic_write_text(out / "manifest.json",
-                          json.dumps(_manifest(plan, "running", t0, failed, executor_name), indent=2,
+                          json.dumps(_manifest(plan, "running", t0, failed, executor_name, source), indent=2,
                                      default=str) + "\n")
         bar = tqdm(total=len(plan.jobs), initial=len(plan.jobs) - len(pending), desc="jobs", unit="job",
                    disable=not plan.progress, dynamic_ncols=True)
@@ -548,7 +555,7 @@ def execute(plan: RunPlan) -> Path:
         atomic_write_text(out / "metrics.csv", metrics_csv_text(rows))
         status = "complete" if not failed else "failed"
         atomic_write_text(out / "manifest.json",
-                          json.dumps(_manifest(plan, status, t0, failed, executor_name), indent=2,
+                          json.dumps(_manifest(plan, status, t0, failed, executor_name, source), indent=2,
                                      default=str) + "\n")
         if cfg.report:
             write_report(out, seed=cfg.seed)
