@@ -13,7 +13,7 @@ at 10 Hz).
 ::
 
     dvbench perf online [--methods davincinet-kin davincinet] [--ticks 300]
-                        [--dtype float32 float64] [--json OUT.json]
+                        [--dtype float32 float64] [--backbone small-cnn] [--json OUT.json]
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import numpy as np
 TARGETS_MS = {"davincinet-kin": 10.0, "davincinet": 50.0}
 
 
-def _fit_small(method: str, seed: int):
+def _fit_small(method: str, seed: int, backbone: str = "small-cnn"):
     from sklearn.base import clone
 
     from davincinet.training import limit_threads
@@ -42,6 +42,8 @@ def _fit_small(method: str, seed: int):
     params = spec.params("paper")
     params.update(epochs=1, train_stride=10, valid_stride=10, progress=False, estimator_crossfit=0,
                   random_state=seed)
+    if "backbone" in params:  # the paper preset's EfficientNet-Lite0 unless told otherwise
+        params["backbone"] = backbone
     if params.get("estimator") is not None:
         params["estimator"] = clone(params["estimator"]).set_params(epochs=1)
     users = data.users()
@@ -49,7 +51,8 @@ def _fit_small(method: str, seed: int):
     return pred, data.select(users=users[2])[0]
 
 
-def measure(method: str, ticks: int = 300, dtype: str = "float64", seed: int = 0) -> dict:
+def measure(method: str, ticks: int = 300, dtype: str = "float64", seed: int = 0,
+            backbone: str = "small-cnn") -> dict:
     """Latency per forecasting tick of one method, in ms.
 
     Parameters
@@ -59,15 +62,18 @@ def measure(method: str, ticks: int = 300, dtype: str = "float64", seed: int = 0
     ticks : int, default 300
     dtype : {"float64", "float32"}
     seed : int, default 0
+    backbone : str, default "small-cnn"
+        Frame backbone of the vision methods (the issue's target is for the small one).
 
     Returns
     -------
     dict
-        ``method, dtype, ticks, median_ms, p99_ms, max_ms, target_ms``.
+        ``method, dtype, backbone, ticks, median_ms, p99_ms, max_ms, target_ms``
+        (``backbone`` is None for a method without video).
     """
     from davincinet.online import OnlinePredictor
 
-    pred, trial = _fit_small(method, seed)
+    pred, trial = _fit_small(method, seed, backbone)
     online = OnlinePredictor(pred, dtype=dtype)
     n = min(int(ticks) + online.T + 5, len(trial))
     frames = None
@@ -83,9 +89,11 @@ def measure(method: str, ticks: int = 300, dtype: str = "float64", seed: int = 0
         if fc.trajectory is not None or fc.states is not None:
             times.append(dt)
     times = np.asarray(times[5:]) * 1e3  # the first forecasts warm the allocator up
-    return {"method": method, "dtype": dtype, "ticks": int(len(times)),
+    return {"method": method, "dtype": dtype, "backbone": getattr(pred, "backbone", None) if online.needs_frames
+            else None, "ticks": int(len(times)),
             "median_ms": float(np.median(times)), "p99_ms": float(np.percentile(times, 99)),
-            "max_ms": float(times.max()), "target_ms": TARGETS_MS.get(method)}
+            "max_ms": float(times.max()),
+            "target_ms": TARGETS_MS.get(method) if backbone == "small-cnn" or not online.needs_frames else None}
 
 
 def main(argv=None) -> int:
@@ -95,6 +103,9 @@ def main(argv=None) -> int:
     ap.add_argument("--ticks", type=int, default=300, help="forecasting ticks timed per method")
     ap.add_argument("--dtype", nargs="*", default=["float32", "float64"], choices=["float32", "float64"])
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--backbone", default="small-cnn",
+                    help="frame backbone of the vision methods (default small-cnn; efficientnet-lite0 needs "
+                         "the vision extra)")
     ap.add_argument("--json", help="also write the rows to this file")
     args = ap.parse_args(argv)
     import torch
@@ -102,17 +113,17 @@ def main(argv=None) -> int:
     rows = []
     for m in args.methods:
         for dt in args.dtype:
-            rows.append(measure(m, args.ticks, dt, args.seed))
+            rows.append(measure(m, args.ticks, dt, args.seed, args.backbone))
     print(f"online latency per tick, CPU, batch 1, torch {torch.__version__}, "
           f"{torch.get_num_threads()} thread(s), {platform.processor() or platform.machine()}")
     print("(the machine is shared with other jobs: figures vary from run to run)")
-    print(f"{'method':<16} {'dtype':<8} {'ticks':>5} {'median ms':>10} {'p99 ms':>8} {'max ms':>8} "
-          f"{'target p99':>10}")
+    print(f"{'method':<16} {'dtype':<8} {'backbone':<18} {'ticks':>5} {'median ms':>10} {'p99 ms':>8} "
+          f"{'max ms':>8} {'target p99':>10}")
     for r in rows:
         tgt = "-" if r["target_ms"] is None else f"< {r['target_ms']:g}"
         ok = "" if r["target_ms"] is None else ("  met" if r["p99_ms"] < r["target_ms"] else "  MISSED")
-        print(f"{r['method']:<16} {r['dtype']:<8} {r['ticks']:>5} {r['median_ms']:>10.2f} {r['p99_ms']:>8.2f} "
-              f"{r['max_ms']:>8.2f} {tgt:>10}{ok}")
+        print(f"{r['method']:<16} {r['dtype']:<8} {r['backbone'] or '-':<18} {r['ticks']:>5} "
+              f"{r['median_ms']:>10.2f} {r['p99_ms']:>8.2f} {r['max_ms']:>8.2f} {tgt:>10}{ok}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)
