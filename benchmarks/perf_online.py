@@ -89,11 +89,11 @@ def measure(method: str, ticks: int = 300, dtype: str = "float64", seed: int = 0
         if fc.trajectory is not None or fc.states is not None:
             times.append(dt)
     times = np.asarray(times[5:]) * 1e3  # the first forecasts warm the allocator up
-    return {"method": method, "dtype": dtype, "backbone": getattr(pred, "backbone", None) if online.needs_frames
-            else None, "ticks": int(len(times)),
+    used = backbone if online.needs_frames else None  # _fit_small gave every vision method this one
+    return {"method": method, "dtype": dtype, "backbone": used, "ticks": int(len(times)),
             "median_ms": float(np.median(times)), "p99_ms": float(np.percentile(times, 99)),
             "max_ms": float(times.max()),
-            "target_ms": TARGETS_MS.get(method) if backbone == "small-cnn" or not online.needs_frames else None}
+            "target_ms": TARGETS_MS.get(method) if used in (None, "small-cnn") else None}
 
 
 def main(argv=None) -> int:
