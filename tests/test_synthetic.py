@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from dvbase.data import load_jigsaws
-from dvbase.data.synthetic import EVENT_NAMES, STATE_NAMES, make_synthetic, project, write_synthetic
+from dvbase.data.synthetic import EVENT_NAMES, STATE_NAMES, make_synthetic, project, simulate, write_synthetic
 
 
 def test_seeded_and_shaped(small_synthetic):
@@ -78,6 +78,28 @@ def test_tooltips_match_projection(small_synthetic):
     assert np.abs(patch - tissue).sum(axis=2).max() > 60
 
 
+def test_cue_lead_changes_only_the_video():
+    kw = dict(n_users=2, trials_per_user=1, seed=3)
+    checked = 0
+    for a, b in zip(simulate(cue_lead_s=0.0, **kw), simulate(cue_lead_s=1.0, **kw)):
+        for field in ("raw", "states", "events"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+        sa, sb = a.scene, b.scene
+        # with a 1-s lead, a state's target marker is up 30 frames before the state starts
+        # (when the state before it lasts that long); without, it appears with the state
+        starts = np.flatnonzero(np.diff(a.states) != 0) + 1
+        for prev, t0 in zip(starts[:-1], starts[1:]):
+            for k in range(2):
+                if sa.cue_visible[t0, k] and t0 - prev >= 30 and not np.array_equal(sa.cues[t0 - 1, k], sa.cues[t0, k]):
+                    assert sb.cue_visible[t0 - 30:t0, k].all()
+                    assert (sb.cues[t0 - 30:t0, k] == sa.cues[t0, k]).all()
+                    checked += 1
+        assert (sb.cue_visible >= sa.cue_visible).all()
+    assert checked > 10
+    lead = make_synthetic(cue_lead_s=1.0, image_size=48, **kw)
+    assert lead[0].video.fingerprint() != make_synthetic(image_size=48, **kw)[0].video.fingerprint()
+
+
 def test_velocities_are_causal():
     # a velocity is the backward difference: it never carries a later position
     tr = make_synthetic(n_users=1, trials_per_user=1, rate_hz=None, video=False, seed=4)[0]
@@ -108,3 +130,5 @@ def test_bad_arguments():
         make_synthetic(n_users=9)
     with pytest.raises(ValueError, match="cycles"):
         make_synthetic(cycles=(3, 2))
+    with pytest.raises(ValueError, match="cue_lead_s"):
+        make_synthetic(cue_lead_s=-1.0)

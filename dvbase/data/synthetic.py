@@ -67,6 +67,8 @@ _BASE_ROLL = {1: -0.4, 2: 2.6}
 _OPEN, _CLOSED = 0.9, -0.3
 _TISSUE_Z = 118.0
 _SPACING = 14.0
+#: Seconds before a state starts that the markers of its targets appear (see ``simulate``).
+CUE_LEAD_S = 0.0
 
 
 @dataclass(frozen=True)
@@ -208,7 +210,7 @@ class Scene:
 
 
 def _simulate_trial(rng: np.random.Generator, style: UserStyle, trial_id: str,
-                    cycles: tuple[int, int]) -> SimulatedTrial:
+                    cycles: tuple[int, int], cue_lead_s: float = 0.0) -> SimulatedTrial:
     dt = 1.0 / SOURCE_RATE_HZ
     n_cycles = int(rng.integers(cycles[0], cycles[1] + 1))
     offset = np.array(style.offset_mm)
@@ -289,6 +291,8 @@ def _simulate_trial(rng: np.random.Generator, style: UserStyle, trial_id: str,
     done = 0
     holder = 0
     s0 = head
+    prev_len = head
+    lead_frames = int(round(cue_lead_s * SOURCE_RATE_HZ))
     for (state, i), L in zip(seq, durations):
         tgt, gtgt, new_holder = targets(state, i, cur)
         delay = min(int((style.delay_s + rng.uniform(-0.1, 0.1)) * SOURCE_RATE_HZ), L // 3)
@@ -314,8 +318,11 @@ def _simulate_trial(rng: np.random.Generator, style: UserStyle, trial_id: str,
                 path[:, 2] += 4.0 * np.sin(np.pi * mj)
             pos[a][seg] = path
             if dist > 2.0:
-                cues[seg, k] = tgt[a]
-                cue_vis[seg, k] = True
+                # the marker shows from cue_lead_s before the state starts (at most through the
+                # previous state) to its end; it draws no random numbers, so only the video changes
+                cue = slice(s0 - min(lead_frames, prev_len), s0 + L)
+                cues[cue, k] = tgt[a]
+                cue_vis[cue, k] = True
                 moving[seg] |= (mj > 0) & (mj < 1)
             r_target = _BASE_ROLL[a] + (1.6 if (state == 2 and a == 2) else 0.0)
             roll[a][seg] = cur_roll[a] + (r_target - cur_roll[a]) * mj
@@ -340,6 +347,7 @@ def _simulate_trial(rng: np.random.Generator, style: UserStyle, trial_id: str,
         if state == 4:
             ev[seg, 4] = ((mj > 0) & (mj < 1)).astype(np.int8)
         s0 += L
+        prev_len = L
     for a in (1, 2):  # stillness through the tail
         pos[a][s0:] = cur[a]
         roll[a][s0:] = cur_roll[a]
@@ -516,7 +524,7 @@ class RenderedVideoSource:
 
 # --------------------------------------------------------------------------- public API
 def simulate(n_users: int = 8, trials_per_user: int = 3, *, seed: int = 0,
-             cycles: tuple[int, int] = (3, 4)) -> list[SimulatedTrial]:
+             cycles: tuple[int, int] = (3, 4), cue_lead_s: float = CUE_LEAD_S) -> list[SimulatedTrial]:
     """The raw 30 Hz simulation behind :func:`make_synthetic` and ``dvbench data synth``.
 
     Parameters
@@ -526,6 +534,10 @@ def simulate(n_users: int = 8, trials_per_user: int = 3, *, seed: int = 0,
     seed : int, default 0
     cycles : (int, int), default (3, 4)
         Range of suture throws per trial.
+    cue_lead_s : float, default :data:`CUE_LEAD_S`
+        How long before a state starts the marker of each arm's next target appears
+        (at most through the previous state). It changes the video only: the
+        kinematics, states and events are the same for every value.
 
     Returns
     -------
@@ -535,12 +547,15 @@ def simulate(n_users: int = 8, trials_per_user: int = 3, *, seed: int = 0,
         raise ValueError(f"trials_per_user must be >= 1, got {trials_per_user}")
     if not (1 <= cycles[0] <= cycles[1]):
         raise ValueError(f"cycles must be (min, max) with 1 <= min <= max, got {cycles}")
+    if not (np.isfinite(cue_lead_s) and cue_lead_s >= 0):
+        raise ValueError(f"cue_lead_s must be a finite number >= 0, got {cue_lead_s}")
     rng = np.random.default_rng(seed)
     styles = _user_styles(rng, n_users)
     out = []
     for style in styles:
         for k in range(1, trials_per_user + 1):
-            out.append(_simulate_trial(rng, style, f"{TASK}_{style.user}{k:03d}", tuple(cycles)))
+            out.append(_simulate_trial(rng, style, f"{TASK}_{style.user}{k:03d}", tuple(cycles),
+                                      float(cue_lead_s)))
     return out
 
 
@@ -557,7 +572,7 @@ def _to_trial(sim: SimulatedTrial, rotation: str, image_size: int, video: bool) 
 def make_synthetic(n_users: int = 8, trials_per_user: int = 3, rate_hz: float | None = 10.0, *,
                    seed: int = 0, image_size: int = 128, video: bool = True,
                    rotation: str = "euler", cycles: tuple[int, int] = (3, 4),
-                   name: str = "synthetic") -> TrialSet:
+                   cue_lead_s: float = CUE_LEAD_S, name: str = "synthetic") -> TrialSet:
     """The embedded default dataset (see the module docstring for what it simulates).
 
     Parameters
@@ -577,6 +592,8 @@ def make_synthetic(n_users: int = 8, trials_per_user: int = 3, rate_hz: float | 
         Rotation encoding, as in :func:`~dvbase.data.load_jigsaws`.
     cycles : (int, int), default (3, 4)
         Range of suture throws per trial.
+    cue_lead_s : float, default :data:`CUE_LEAD_S`
+        Seconds before a state starts that its target markers appear (video only).
     name : str, default "synthetic"
 
     Returns
@@ -586,7 +603,7 @@ def make_synthetic(n_users: int = 8, trials_per_user: int = 3, rate_hz: float | 
         ``meta["tooltip_px"]`` (n_video_frames, 4) holds ground-truth tool-tip pixels.
     """
     trials = [_to_trial(s, rotation, image_size, video) for s in
-              simulate(n_users, trials_per_user, seed=seed, cycles=cycles)]
+              simulate(n_users, trials_per_user, seed=seed, cycles=cycles, cue_lead_s=cue_lead_s)]
     if rate_hz is not None:
         trials = [t.resample(rate_hz) for t in trials]
     return TrialSet(trials, name=name, state_names=STATE_NAMES)
@@ -594,7 +611,7 @@ def make_synthetic(n_users: int = 8, trials_per_user: int = 3, rate_hz: float | 
 
 def write_synthetic(out, n_users: int = 8, trials_per_user: int = 3, *, seed: int = 0,
                     image_size: int = 128, video: bool = True, cycles: tuple[int, int] = (3, 4),
-                    progress: bool = False) -> Path:
+                    cue_lead_s: float = CUE_LEAD_S, progress: bool = False) -> Path:
     """Write the synthetic dataset in the JIGSAWS release layout.
 
     Writes ``<out>/Synthetic/`` with ``kinematics/AllGestures``, ``transcriptions``,
@@ -608,7 +625,7 @@ def write_synthetic(out, n_users: int = 8, trials_per_user: int = 3, *, seed: in
     ----------
     out : str or Path
         Parent folder; the task folder ``Synthetic`` is made inside it.
-    n_users, trials_per_user, seed, cycles
+    n_users, trials_per_user, seed, cycles, cue_lead_s
         As for :func:`make_synthetic`.
     image_size : int, default 128
         Side of the video frames.
@@ -627,7 +644,7 @@ def write_synthetic(out, n_users: int = 8, trials_per_user: int = 3, *, seed: in
     root = Path(os.fspath(out)) / TASK
     for sub in ("kinematics/AllGestures", "transcriptions", "video", "events", "tooltips"):
         (root / sub).mkdir(parents=True, exist_ok=True)
-    sims = simulate(n_users, trials_per_user, seed=seed, cycles=cycles)
+    sims = simulate(n_users, trials_per_user, seed=seed, cycles=cycles, cue_lead_s=cue_lead_s)
     meta_lines = []
     items = sims
     if progress:
