@@ -21,8 +21,10 @@ prediction.
   observed one, scaled); outputs r values per step, or 2r (mean and log-variance)
   with a probabilistic head.
 - State decoder: the target series is the state estimator's belief history
-  (K probabilities per step); outputs K logits per step; the fed-back prediction
-  is their softmax.
+  (K probabilities per step); outputs K logits per step, plus a fixed ``bias``
+  per window (the log of the last belief, when the model predicts departures from
+  it); the fed-back prediction is the softmax of those logits, that is the
+  forecast distribution itself.
 
 A decoder with ``q_dim = 0`` has no attention: its input is the target series alone
 (the "estimator history only" ablation).
@@ -49,7 +51,8 @@ def attention_decode(Q: Optional[torch.Tensor], keys: Optional[torch.Tensor], y_
                      horizon: int, feedback: int, y_dim: int, increments: bool,
                      W_d: Optional[torch.Tensor], b_d: Optional[torch.Tensor], v_d: Optional[torch.Tensor],
                      W_e: torch.Tensor, b_e: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor,
-                     b_ih: torch.Tensor, b_hh: torch.Tensor, W_o: torch.Tensor, b_o: torch.Tensor) -> torch.Tensor:
+                     b_ih: torch.Tensor, b_hh: torch.Tensor, W_o: torch.Tensor, b_o: torch.Tensor,
+                     bias: Optional[torch.Tensor] = None) -> torch.Tensor:
     """The decoder recurrence (see the module docstring).
 
     Parameters
@@ -74,6 +77,8 @@ def attention_decode(Q: Optional[torch.Tensor], keys: Optional[torch.Tensor], y_
         The LSTM cell (hidden n'), as in :class:`torch.nn.LSTMCell`.
     W_o, b_o : Tensor, shapes (out, n' + q), (out,)
         The output layer on ``[d; c]``.
+    bias : Tensor, shape (B, out), optional
+        Added to every unrolled output before it is fed back.
 
     Returns
     -------
@@ -96,6 +101,8 @@ def attention_decode(Q: Optional[torch.Tensor], keys: Optional[torch.Tensor], y_
             y_prev = y_hist[:, j]
         else:
             out = F.linear(torch.cat([d, c], 1), W_o, b_o)
+            if bias is not None:
+                out = out + bias
             if increments:
                 out = torch.cat([y_prev + out[:, :y_dim], out[:, y_dim:]], 1)
             outs.append(out)
@@ -177,7 +184,8 @@ class AttentionDecoder(nn.Module):
         self.cell = nn.LSTMCell(self.hidden, self.hidden)
         self.out = nn.Linear(self.hidden + self.q_dim, self.out_dim)
 
-    def forward(self, Q: torch.Tensor | None, y_hist: torch.Tensor, horizon: int, compiled: bool = False):
+    def forward(self, Q: torch.Tensor | None, y_hist: torch.Tensor, horizon: int, compiled: bool = False,
+                bias: torch.Tensor | None = None):
         """Forecast ``horizon`` steps.
 
         Parameters
@@ -188,6 +196,9 @@ class AttentionDecoder(nn.Module):
         horizon : int
         compiled : bool, default False
             Run the TorchScript version (the same numbers, less overhead per step).
+        bias : Tensor, shape (B, out_dim), optional
+            Added to every step's output before it is fed back (see
+            :func:`attention_decode`).
 
         Returns
         -------
@@ -198,6 +209,8 @@ class AttentionDecoder(nn.Module):
             raise ValueError(f"horizon must be >= 1, got {horizon}")
         if y_hist.shape[2] != self.y_dim:
             raise ValueError(f"decoder expects a target series of size {self.y_dim}, got {tuple(y_hist.shape)}")
+        if bias is not None and bias.shape != (B, self.out_dim):
+            raise ValueError(f"decoder expects a bias of shape ({B}, {self.out_dim}), got {tuple(bias.shape)}")
         att = self.attention
         keys = W_d = b_d = v_d = None
         if att is not None:
@@ -213,4 +226,4 @@ class AttentionDecoder(nn.Module):
         return fn(Q, keys, y_hist, int(horizon), FEEDBACK[self.feedback], self.y_dim, self.increments,
                   W_d, b_d, v_d,
                   self.embed.weight, self.embed.bias, cell.weight_ih, cell.weight_hh, cell.bias_ih,
-                  cell.bias_hh, self.out.weight, self.out.bias)
+                  cell.bias_hh, self.out.weight, self.out.bias, bias)

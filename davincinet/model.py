@@ -282,8 +282,8 @@ class DaVinciNet(nn.Module):
             else:  # a series that carries no information: the ablation without history
                 ref = batch["target_hist"] if "target_hist" in batch else batch["kin"]
                 hist = ref.new_full((ref.shape[0], c.t_obs, c.n_states), 1.0 / c.n_states)
-            logits = self.state(self.feature_tensor(H, c.state_inputs), hist, horizon, compiled)
-            if c.state_history and c.state_residual:
-                logits = logits + torch.log(hist[:, -1:].clamp_min(1e-6))
-            out["state"] = logits
+            # residual: the logits are departures from the last belief, and what is fed back
+            # is the forecast distribution itself
+            bias = torch.log(hist[:, -1].clamp_min(1e-6)) if c.state_history and c.state_residual else None
+            out["state"] = self.state(self.feature_tensor(H, c.state_inputs), hist, horizon, compiled, bias)
         return out

@@ -47,8 +47,8 @@ def input_attention_numpy(enc, x):
     return np.array(H), np.array(A)
 
 
-def attention_decoder_numpy(dec, Q, y, horizon):
-    """The decoder recurrence written out for one window: Q (T, q) or None, y (T, y_dim)."""
+def attention_decoder_numpy(dec, Q, y, horizon, bias=None):
+    """The decoder recurrence written out for one window: Q (T, q) or None, y (T, y_dim), bias (out,)."""
     att = dec.attention
     We, be = _np(dec.embed.weight), _np(dec.embed.bias)
     Wo, bo = _np(dec.out.weight), _np(dec.out.bias)
@@ -68,7 +68,7 @@ def attention_decoder_numpy(dec, Q, y, horizon):
     prev = y[-1]
     for _ in range(horizon):
         c = context(d, s)
-        out = Wo @ np.concatenate([d, c]) + bo
+        out = Wo @ np.concatenate([d, c]) + bo + (0.0 if bias is None else bias)
         if dec.increments:  # the change from the previous value
             out = np.concatenate([prev + out[:dec.y_dim], out[dec.y_dim:]])
         outs.append(out)
@@ -114,6 +114,15 @@ def test_decoder_matches_numpy_form(q_dim, feedback, out_dim, increments):
     assert torch.equal(dec(Q, y, 4, compiled=True), out)
     # forecasting fewer steps gives the first steps of the longer forecast
     np.testing.assert_allclose(_np(dec(Q, y, 2)), _np(out[:, :2]), atol=1e-14)
+    # a per-window bias is added to every output before it is fed back
+    bias = torch.randn(2, out_dim, dtype=torch.float64)
+    out_b = dec(Q, y, 4, bias=bias)
+    for b in range(2):
+        ref = attention_decoder_numpy(dec, None if Q is None else _np(Q[b]), _np(y[b]), 4, _np(bias[b]))
+        np.testing.assert_allclose(_np(out_b[b]), ref, atol=1e-10)
+    assert torch.equal(dec(Q, y, 4, compiled=True, bias=bias), out_b)
+    # the biased output is what is fed back, so later steps are not just shifted
+    assert not torch.allclose(out_b[:, 1:] - bias[:, None], out[:, 1:])
 
 
 def test_decoder_checks_its_inputs():
@@ -124,6 +133,8 @@ def test_decoder_checks_its_inputs():
         dec(torch.randn(2, 6, 4), torch.randn(2, 6, 2), 2)
     with pytest.raises(ValueError, match="feedback"):
         AttentionDecoder(4, 3, 3, feedback="argmax")
+    with pytest.raises(ValueError, match="bias of shape"):
+        dec(torch.randn(2, 6, 4), torch.randn(2, 6, 3), 2, bias=torch.randn(2, 4))
 
 
 def test_scene_and_roi_encoders_shapes():
