@@ -1,6 +1,7 @@
 """The suite: config resolution, job kinds, determinism, executors, cache, failures, resume."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -54,6 +55,15 @@ def test_config_precedence_preset_then_file_then_command_line(tmp_path):
     assert cfg.synthetic == {"n_users": 4}  # the file's table replaces the preset's
     assert resolve_config({}).synthetic["image_size"] == 64  # quick preset
     assert resolve_config({"preset": "paper"}).synthetic["image_size"] == 128
+
+
+def test_the_davincinet_synthetic_config_plans(tmp_path):
+    root = Path(__file__).resolve().parents[1]
+    cfg = resolve_config({"out": str(tmp_path / "o")}, str(root / "docs" / "davincinet-synthetic.toml"))
+    plan = plan_run(cfg, progress=False)  # every override is a hyperparameter of its method
+    assert cfg.synthetic["cue_lead_s"] == 1.0 and len(plan.trials) == 24
+    assert [f.test_user for f in plan.folds] == ["D", "E", "F"]
+    assert plan.method_info["davincinet"]["params"]["scene_input"] == "frames"
 
 
 def test_every_registry_preset_has_a_file():
