@@ -210,7 +210,7 @@ class Scene:
 
 
 def _simulate_trial(rng: np.random.Generator, style: UserStyle, trial_id: str,
-                    cycles: tuple[int, int], cue_lead_s: float = 0.0) -> SimulatedTrial:
+                    cycles: tuple[int, int], cue_lead_s: float) -> SimulatedTrial:
     dt = 1.0 / SOURCE_RATE_HZ
     n_cycles = int(rng.integers(cycles[0], cycles[1] + 1))
     offset = np.array(style.offset_mm)
@@ -291,9 +291,8 @@ def _simulate_trial(rng: np.random.Generator, style: UserStyle, trial_id: str,
     done = 0
     holder = 0
     s0 = head
-    prev_len = head
     lead_frames = int(round(cue_lead_s * SOURCE_RATE_HZ))
-    for (state, i), L in zip(seq, durations):
+    for (state, i), L, prev_len in zip(seq, durations, [head] + durations[:-1]):
         tgt, gtgt, new_holder = targets(state, i, cur)
         delay = min(int((style.delay_s + rng.uniform(-0.1, 0.1)) * SOURCE_RATE_HZ), L // 3)
         M = max(3, int(0.75 * (L - delay)))
@@ -347,7 +346,6 @@ def _simulate_trial(rng: np.random.Generator, style: UserStyle, trial_id: str,
         if state == 4:
             ev[seg, 4] = ((mj > 0) & (mj < 1)).astype(np.int8)
         s0 += L
-        prev_len = L
     for a in (1, 2):  # stillness through the tail
         pos[a][s0:] = cur[a]
         roll[a][s0:] = cur_roll[a]
