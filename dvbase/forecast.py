@@ -27,6 +27,7 @@ from typing import NamedTuple
 
 import numpy as np
 from sklearn.base import BaseEstimator
+from sklearn.utils.validation import check_is_fitted
 
 TRAJECTORY = "trajectory"
 STATE = "state"
@@ -156,8 +157,22 @@ def check_horizon(horizon) -> int:
     return h
 
 
+def _check_names(fitted: tuple, given: tuple, what: str, who: str):
+    if tuple(fitted) != tuple(given):
+        raise ValueError(f"{who} was fitted on {what} {list(fitted)}; these windows have {list(given)}")
+
+
 class Predictor(BaseEstimator):
     """Base of every predictor (scikit-learn's ``BaseEstimator`` gives get/set_params).
+
+    The public methods (:meth:`predict_trajectory`, :meth:`predict_states`,
+    :meth:`estimate`) check their input once, here, for every family, then call the
+    family's ``_predict_trajectory`` / ``_predict_states`` / ``_estimate`` with the
+    :meth:`~dvbase.data.Windows.causal` view of the windows, whose trials end at the
+    last row any window observes and which carry no future. The checks: the
+    predictor is fitted, the horizon is a whole number >= 1, there is at least one
+    window, and the windows' target names (``target_names_``) and state vocabulary
+    (``state_names_``) are those of the fit, where the predictor recorded them.
 
     Attributes
     ----------
@@ -188,6 +203,20 @@ class Predictor(BaseEstimator):
         """
         raise NotImplementedError
 
+    def _checked(self, windows, task: str):
+        """The causal view of ``windows`` once every protocol check has passed."""
+        who = type(self).__name__
+        if task not in self.tasks:
+            raise TypeError(f"{who} does not do {task!r} (tasks={self.tasks})")
+        check_is_fitted(self)
+        if len(windows) == 0:
+            raise ValueError(f"{who}: no windows to forecast (of {windows.trials.name!r})")
+        if TRAJECTORY in self.tasks and hasattr(self, "target_names_"):
+            _check_names(self.target_names_, windows.target_names, "targets", who)
+        if (STATE in self.tasks or ESTIMATE in self.tasks) and hasattr(self, "state_names_"):
+            _check_names(self.state_names_, windows.state_names, "states", who)
+        return windows.causal()
+
     def predict(self, windows, horizon):
         """The predictor's own kind of forecast (joint predictors: :class:`JointForecast`).
 
@@ -211,19 +240,16 @@ class Predictor(BaseEstimator):
             return self.predict_states(windows, h)
         raise TypeError(f"{type(self).__name__} makes no forecasts (tasks={self.tasks})")
 
-
-class TrajectoryPredictor(Predictor):
-    """Predicts future end-effector positions from observation windows."""
-
-    tasks = (TRAJECTORY,)
-
-    def predict_trajectory(self, windows, horizon) -> TrajectoryForecast:  # pragma: no cover
+    def predict_trajectory(self, windows, horizon) -> TrajectoryForecast:
         """Forecast ``horizon`` steps after each window's last observed row.
+
+        Checks the input (see the class docstring), then calls the family's
+        ``_predict_trajectory(causal_windows, horizon)``.
 
         Parameters
         ----------
         windows : dvbase.data.Windows
-            N observation windows; read only their observed fields (and ``past``).
+            N >= 1 observation windows.
         horizon : int
             Steps to forecast, H >= 1.
 
@@ -232,21 +258,19 @@ class TrajectoryPredictor(Predictor):
         TrajectoryForecast
             ``mean`` (N, horizon, r), optional ``cov`` (N, horizon, r, r).
         """
-        raise NotImplementedError
+        h = check_horizon(horizon)
+        return self._predict_trajectory(self._checked(windows, TRAJECTORY), h)
 
-
-class StatePredictor(Predictor):
-    """Predicts future surgical-state distributions from observation windows."""
-
-    tasks = (STATE,)
-
-    def predict_states(self, windows, horizon) -> StateForecast:  # pragma: no cover
+    def predict_states(self, windows, horizon) -> StateForecast:
         """Forecast state distributions ``horizon`` steps ahead.
+
+        Checks the input (see the class docstring), then calls the family's
+        ``_predict_states(causal_windows, horizon)``.
 
         Parameters
         ----------
         windows : dvbase.data.Windows
-            N observation windows; read only their observed fields (and ``past``).
+            N >= 1 observation windows.
         horizon : int
             Steps to forecast, H >= 1.
 
@@ -255,7 +279,57 @@ class StatePredictor(Predictor):
         StateForecast
             ``probs`` (N, horizon, K).
         """
+        h = check_horizon(horizon)
+        return self._predict_states(self._checked(windows, STATE), h)
+
+    def estimate(self, windows) -> np.ndarray:
+        """Causal beliefs over the current state at every observed step.
+
+        Checks the input (see the class docstring), then calls the family's
+        ``_estimate(causal_windows)``.
+
+        Parameters
+        ----------
+        windows : dvbase.data.Windows
+            N >= 1 observation windows.
+
+        Returns
+        -------
+        ndarray, shape (N, t_obs, K)
+            The belief at each observed step, computed from the trial's rows up to
+            that step only.
+        """
+        return self._estimate(self._checked(windows, ESTIMATE))
+
+    def _predict_trajectory(self, windows, horizon) -> TrajectoryForecast:  # pragma: no cover
+        """The family's trajectory forecast of checked, causal windows (see :meth:`predict_trajectory`)."""
         raise NotImplementedError
+
+    def _predict_states(self, windows, horizon) -> StateForecast:  # pragma: no cover
+        """The family's state forecast of checked, causal windows (see :meth:`predict_states`)."""
+        raise NotImplementedError
+
+    def _estimate(self, windows) -> np.ndarray:  # pragma: no cover
+        """The family's beliefs of checked, causal windows, shape (N, t_obs, K) (see :meth:`estimate`)."""
+        raise NotImplementedError
+
+
+class TrajectoryPredictor(Predictor):
+    """Predicts future end-effector positions from observation windows.
+
+    Subclasses implement ``_predict_trajectory(windows, horizon)``.
+    """
+
+    tasks = (TRAJECTORY,)
+
+
+class StatePredictor(Predictor):
+    """Predicts future surgical-state distributions from observation windows.
+
+    Subclasses implement ``_predict_states(windows, horizon)``.
+    """
+
+    tasks = (STATE,)
 
 
 class JointPredictor(TrajectoryPredictor, StatePredictor):
@@ -278,21 +352,12 @@ class StateEstimator(Predictor):
         """Beliefs ``p(state_t | rows 0..t)`` for every row, shape (T, K)."""
         raise NotImplementedError
 
-    def estimate(self, windows) -> np.ndarray:
-        """Beliefs at the observed steps, shape (N, t_obs, K).
-
-        Each trial is filtered once up to the last row any window observes, so no
-        belief depends on a row after its own.
-        """
-        K = len(windows.state_names)
-        out = np.empty((len(windows), windows.t_obs, K))
-        steps = np.arange(-windows.t_obs + 1, 1)
-        for k in np.unique(windows.trial_index):
-            sel = np.flatnonzero(windows.trial_index == k)
-            last = int(windows.t[sel].max())
-            beliefs = self.filter_trial(windows.past(int(sel[np.argmax(windows.t[sel])])))
-            assert beliefs.shape[0] == last + 1
-            out[sel] = beliefs[windows.t[sel, None] + steps]
+    def _estimate(self, windows) -> np.ndarray:
+        # each (causal) trial is filtered once: it ends at the last row any window observes
+        out = np.empty((len(windows), windows.t_obs, len(windows.state_names)))
+        for sel, past in windows.by_trial():
+            beliefs = self.filter_trial(past)
+            out[sel] = beliefs[windows.t[sel, None] + windows.observed_steps]
         return out
 
     def predict_current(self, windows) -> np.ndarray:

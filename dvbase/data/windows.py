@@ -202,6 +202,45 @@ class Windows:
             features={n: f[:end] for n, f in tr.features.items()},
         )
 
+    @property
+    def observed_steps(self) -> np.ndarray:
+        """Offsets of the observed rows from each window's last one, ``-t_obs + 1 .. 0``, shape (t_obs,)."""
+        return np.arange(-self.t_obs + 1, 1)
+
+    def by_trial(self) -> Iterator[tuple[np.ndarray, Trial]]:
+        """Each trial's windows and the trial cut after the last row they observe.
+
+        The one per-trial loop of causal predictors: filter ``past`` once, then read
+        each window's rows ``t[sel] + observed_steps`` of the result.
+
+        Yields
+        ------
+        sel : ndarray of int, shape (n_k,)
+            Indices of the windows of one trial, in window order.
+        past : Trial
+            That trial's rows ``0 .. max(t[sel])``: nothing after them.
+        """
+        for k in np.unique(self.trial_index):
+            sel = np.flatnonzero(self.trial_index == k)
+            last = int(sel[np.argmax(self.t[sel])])
+            tr = self.trials[int(k)]
+            yield sel, (tr if len(tr) == self.t[last] + 1 else self.past(last))
+
+    def causal(self) -> "Windows":
+        """The same windows over trials cut after the last row any of their windows observes.
+
+        What a predictor is handed (see :class:`dvbase.forecast.Predictor`): the
+        returned windows have ``horizon = 0`` (no future fields) and each trial ends at
+        ``max(t)`` of its windows, so whatever is computed from them cannot depend on
+        a later row. Trials without windows are dropped; ``t`` is unchanged.
+        """
+        cut, ti_new = [], np.empty(len(self), dtype=np.int64)
+        for j, (sel, past) in enumerate(self.by_trial()):
+            cut.append(past)
+            ti_new[sel] = j
+        ts = TrialSet(cut, self.trials.name, self.trials.state_names)
+        return Windows(ts, self.t_obs, 0, ti_new, self.t.copy())
+
     # ---------------------------------------------------------------- subsets
     def subset(self, idx) -> "Windows":
         """Windows ``idx`` (int array, slice or bool mask), sharing the flat storage."""
