@@ -14,7 +14,7 @@ at its top level, plus the tables ``[synthetic]`` (``make_synthetic`` arguments)
     folds = ["B", "C"]
 
     [method_params.kf-cv]
-    mode = "stream"
+    filtering = "stream"
 """
 
 from __future__ import annotations
@@ -63,6 +63,12 @@ class RunConfig:
     seed : int
         Sets every predictor's ``random_state``, the validation draws and the
         report's bootstrap.
+    seeds : list of int or None
+        Run every learned method (:attr:`~benchmarks.registry.MethodSpec.per_seed`)
+        once per seed, with ``random_state`` set to it, instead of once with
+        ``seed``; ``metrics.csv`` then has a ``seed`` column and the tables the mean
+        ± std over seeds. ``seed`` still draws the validation users and seeds the
+        bootstrap. None (the default): one run per method.
     jobs : int
         Parallel jobs on this machine (joblib) when ``executor == "local"``.
     executor : str
@@ -94,6 +100,7 @@ class RunConfig:
     folds: list | None = None
     validation: bool = True
     seed: int = 0
+    seeds: list | None = None
     jobs: int = 1
     executor: str = "local"
     device: str = "cpu"
@@ -136,6 +143,55 @@ def parse_horizons(text) -> list[int]:
     if not steps or min(steps) < 1:
         raise ConfigError(f"bad --horizons {text!r}; {allowed}")
     return sorted(steps)
+
+
+MAX_SEED = 2 ** 32 - 1
+
+
+def parse_seeds(value, what: str = "--seeds") -> list[int]:
+    """``"0,1,2"``, ``"0-4"`` or a list of ints as sorted distinct seeds in 0 .. 2**32 - 1.
+
+    Parameters
+    ----------
+    value : str or list of int
+    what : str, default "--seeds"
+        The option's name in the messages.
+
+    Raises
+    ------
+    ConfigError
+        Nothing given, a part that is not a whole number, a negative or too large
+        seed, or a seed given twice.
+    """
+    allowed = f"allowed: distinct whole numbers 0..{MAX_SEED} as '0,1,2' or '0-4'"
+    seeds = []
+    if isinstance(value, (list, tuple)):
+        if not all(isinstance(x, int) and not isinstance(x, bool) for x in value):
+            raise ConfigError(f"bad {what} {list(value)!r}; {allowed}")
+        seeds = list(value)
+    else:
+        try:
+            for part in str(value).split(","):
+                part = part.strip()
+                a, sep, b = part.partition("-")
+                if sep and a.strip():  # a range a-b (a leading '-' is a negative number)
+                    lo, hi = int(a), int(b)
+                    if lo > hi:
+                        raise ValueError
+                    seeds += range(lo, hi + 1)
+                else:
+                    seeds.append(int(part))
+        except ValueError:
+            raise ConfigError(f"bad {what} {value!r}; {allowed}") from None
+    if not seeds:
+        raise ConfigError(f"bad {what} {value!r}: no seed; {allowed}")
+    bad = [s for s in seeds if not 0 <= s <= MAX_SEED]
+    if bad:
+        raise ConfigError(f"bad {what} {value!r}: seed {bad[0]} is out of range; {allowed}")
+    twice = sorted({s for s in seeds if seeds.count(s) > 1})
+    if twice:
+        raise ConfigError(f"bad {what} {value!r}: seed {twice[0]} is given twice; {allowed}")
+    return sorted(seeds)
 
 
 def split_list(values) -> list[str]:
@@ -205,6 +261,12 @@ def _normalise(values: dict, source: str) -> dict:
     out = dict(values)
     if "horizons" in out:
         out["horizons"] = parse_horizons(out["horizons"])
+    if out.get("seeds") is not None:
+        on_cli = source == "command line"
+        try:
+            out["seeds"] = parse_seeds(out["seeds"], "--seeds" if on_cli else "seeds")
+        except ConfigError as e:
+            raise ConfigError(str(e) if on_cli else f"{source}: {e}") from None
     for key in ("methods", "folds"):
         if key in out and out[key] is not None:
             out[key] = split_list(out[key]) or None

@@ -157,9 +157,15 @@ def check_horizon(horizon) -> int:
     return h
 
 
-def _check_names(fitted: tuple, given: tuple, what: str, who: str):
-    if tuple(fitted) != tuple(given):
-        raise ValueError(f"{who} was fitted on {what} {list(fitted)}; these windows have {list(given)}")
+def _check_names(fitted: tuple, given: tuple, what: str, who: str, where: str = ""):
+    fitted, given = tuple(fitted), tuple(given)
+    if fitted != given:
+        new = [s for s in given if s not in fitted]
+        gone = [s for s in fitted if s not in given]
+        parts = ([f"not in the fit: {new}"] if new else []) + ([f"missing: {gone}"] if gone else [])
+        detail = "; ".join(parts) or "the same names in another order"
+        raise ValueError(f"{who} was fitted on {what} {list(fitted)}; these windows{where} have "
+                         f"{list(given)} ({detail})")
 
 
 class Predictor(BaseEstimator):
@@ -211,10 +217,11 @@ class Predictor(BaseEstimator):
         check_is_fitted(self)
         if len(windows) == 0:
             raise ValueError(f"{who}: no windows to forecast (of {windows.trials.name!r})")
+        where = f" (of {windows.trials.name!r})"
         if TRAJECTORY in self.tasks and hasattr(self, "target_names_"):
-            _check_names(self.target_names_, windows.target_names, "targets", who)
+            _check_names(self.target_names_, windows.target_names, "targets", who, where)
         if (STATE in self.tasks or ESTIMATE in self.tasks) and hasattr(self, "state_names_"):
-            _check_names(self.state_names_, windows.state_names, "states", who)
+            _check_names(self.state_names_, windows.state_names, "states", who, where)
         return windows.causal()
 
     def predict(self, windows, horizon):

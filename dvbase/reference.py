@@ -9,10 +9,9 @@
 from __future__ import annotations
 
 import numpy as np
-from sklearn.utils.validation import check_is_fitted
 
 from .data.trial import UNLABELED
-from .forecast import StateForecast, StatePredictor, TrajectoryForecast, TrajectoryPredictor, check_horizon
+from .forecast import StateForecast, StatePredictor, TrajectoryForecast, TrajectoryPredictor
 
 
 def state_frequencies(train, alpha: float = 1.0) -> np.ndarray:
@@ -41,9 +40,7 @@ class HoldPredictor(TrajectoryPredictor):
         self.target_names_ = tuple(train.target_names)
         return self
 
-    def predict_trajectory(self, windows, horizon) -> TrajectoryForecast:
-        check_is_fitted(self)
-        h = check_horizon(horizon)
+    def _predict_trajectory(self, windows, h) -> TrajectoryForecast:
         last = np.asarray(windows.targets[:, -1], dtype=np.float64)  # (N, r)
         mean = np.repeat(last[:, None, :], h, axis=1)
         return TrajectoryForecast(mean, None, self.target_names_)
@@ -68,9 +65,7 @@ class PriorPredictor(StatePredictor):
         self.prior_ = state_frequencies(train, self.alpha)
         return self
 
-    def predict_states(self, windows, horizon) -> StateForecast:
-        check_is_fitted(self)
-        h = check_horizon(horizon)
+    def _predict_states(self, windows, h) -> StateForecast:
         probs = np.broadcast_to(self.prior_, (len(windows), h, len(self.prior_))).copy()
         return StateForecast(probs, self.state_names_)
 
@@ -97,9 +92,7 @@ class PersistOraclePredictor(StatePredictor):
         self.prior_ = state_frequencies(train, self.alpha)
         return self
 
-    def predict_states(self, windows, horizon) -> StateForecast:
-        check_is_fitted(self)
-        h = check_horizon(horizon)
+    def _predict_states(self, windows, h) -> StateForecast:
         obs = np.asarray(windows.states)  # (N, t_obs) ground truth: this is the oracle
         K = len(self.prior_)
         labeled = obs != UNLABELED

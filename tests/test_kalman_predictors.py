@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from dvbase.checks import check_predictor
+from dvbase.checks import parametrize_with_checks
 from dvbase.data import Trial, TrialSet, leave_one_user_out, make_windows
 from dvbase.kalman import IMMPredictor, KalmanPredictor, Singer
 from dvbase.kalman.tuning import hold_limit
@@ -45,23 +45,24 @@ def singer_data():
 
 
 # ---------------------------------------------------------------- protocol
-@pytest.mark.parametrize("pred", [
-    KalmanPredictor("cv"), KalmanPredictor("ca"), KalmanPredictor("singer"),
-    KalmanPredictor("singer", mode="stream", tune_stride=10), KalmanPredictor("cv", objective="mle"),
-    IMMPredictor(params=IMM_PARAMS), IMMPredictor(mode="stream", params=IMM_PARAMS),
-], ids=["cv", "ca", "singer", "singer-stream", "cv-mle", "imm", "imm-stream"])
-def test_every_predictor_passes_the_conformance_checker(pred, small_synthetic):
-    passed = check_predictor(pred, small_synthetic)
-    assert "no look-ahead" in passed and "determinism" in passed
+@parametrize_with_checks({
+    "cv": KalmanPredictor("cv"), "ca": KalmanPredictor("ca"), "singer": KalmanPredictor("singer"),
+    "singer-stream": KalmanPredictor("singer", filtering="stream", tune_stride=10),
+    "cv-mle": KalmanPredictor("cv", objective="mle"), "imm": IMMPredictor(params=IMM_PARAMS),
+    "imm-stream": IMMPredictor(filtering="stream", params=IMM_PARAMS),
+})
+def test_every_predictor_passes_the_conformance_checker(check, small_synthetic):
+    check(small_synthetic)
 
 
-def test_the_tuned_imm_passes_the_conformance_checker(small_synthetic):
-    assert "no look-ahead" in check_predictor(IMMPredictor(), small_synthetic, check_determinism=False)
+@parametrize_with_checks({"imm-tuned": IMMPredictor()}, check_determinism=False)
+def test_the_tuned_imm_passes_the_conformance_checker(check, small_synthetic):
+    check(small_synthetic)
 
 
 # ---------------------------------------------------------------- tuning
 @pytest.mark.parametrize("pred", [KalmanPredictor("cv"), KalmanPredictor("ca"), KalmanPredictor("singer"),
-                                  KalmanPredictor("singer", mode="stream", tune_stride=10), IMMPredictor()],
+                                  KalmanPredictor("singer", filtering="stream", tune_stride=10), IMMPredictor()],
                          ids=["cv", "ca", "singer", "singer-stream", "imm"])
 def test_a_tuned_filter_never_loses_to_hold_on_its_tuning_windows(pred, synthetic_4users):
     pred.fit(synthetic_4users)
@@ -114,12 +115,12 @@ def test_stream_mode_equals_window_mode_on_each_trials_first_window(synthetic_4u
     first = np.flatnonzero(w.t == 19)
     params = {"tau": 0.3, "sigma": 10.0, "r": 0.01, "q_pos": 1.0}
     win = KalmanPredictor("singer", params=params).fit(synthetic_4users).predict(w.subset(first), 5)
-    stream = KalmanPredictor("singer", mode="stream", params=params).fit(synthetic_4users)
+    stream = KalmanPredictor("singer", filtering="stream", params=params).fit(synthetic_4users)
     st = stream.predict(w.subset(first), 5)
     np.testing.assert_allclose(st.mean, win.mean, atol=1e-9)
     assert stream.cov_scale_ > 0
     imm_w = IMMPredictor(params=IMM_PARAMS).fit(synthetic_4users).predict(w.subset(first), 5)
-    imm_s = IMMPredictor(mode="stream", params=IMM_PARAMS).fit(synthetic_4users).predict(w.subset(first), 5)
+    imm_s = IMMPredictor(filtering="stream", params=IMM_PARAMS).fit(synthetic_4users).predict(w.subset(first), 5)
     np.testing.assert_allclose(imm_s.mean, imm_w.mean, atol=1e-9)
 
 
@@ -128,7 +129,7 @@ def test_stream_mode_knows_the_velocity_better_late_in_a_trial(synthetic_4users)
     late = w.subset(np.flatnonzero(w.t > 60))
     params = {"q": 100.0, "r": 0.1, "q_pos": 0.0, "v0_std": 30.0}
     win = KalmanPredictor("cv", params=params).fit(synthetic_4users)
-    stream = KalmanPredictor("cv", mode="stream", params=params).fit(synthetic_4users)
+    stream = KalmanPredictor("cv", filtering="stream", params=params).fit(synthetic_4users)
     # the same filter, having seen the whole past, is more certain than after 20 rows
     v_win = win.predict(late, 5).cov[:, :, 0, 0] / win.cov_scale_
     v_stream = stream.predict(late, 5).cov[:, :, 0, 0] / stream.cov_scale_
@@ -186,7 +187,8 @@ def test_imm_mode_probabilities(synthetic_4users):
 # ---------------------------------------------------------------- bad input
 @pytest.mark.parametrize("pred,match", [
     (KalmanPredictor("kalman"), "model must be one of"),
-    (KalmanPredictor(mode="batch"), "mode must be one of"),
+    (KalmanPredictor(filtering="batch"), r"filtering \(what the filter runs over\) must be one of"),
+    (IMMPredictor(modes="stream"), r"got the string 'stream' \(what the filter runs over is filtering=\)"),
     (KalmanPredictor(objective="rmse"), "objective must be one of"),
     (KalmanPredictor(tune_step=0), "tune_step must be an integer >= 1"),
     (KalmanPredictor("cv", params={"q": -1.0}), "parameter q must be >= 0"),
@@ -199,11 +201,20 @@ def test_bad_hyperparameters_name_what_is_wrong(pred, match, synthetic_4users):
         pred.fit(synthetic_4users)
 
 
+def test_what_the_filter_runs_over_is_not_called_mode():
+    # IMMPredictor(modes=..., mode=...) was a trap: the motion models are modes, the run is filtering
+    for pred in (KalmanPredictor(), IMMPredictor()):
+        params = pred.get_params()
+        assert params["filtering"] == "window" and "mode" not in params
+    with pytest.raises(TypeError, match="mode"):
+        IMMPredictor(mode="stream")
+
+
 def test_windows_with_other_targets_are_rejected(synthetic_4users):
     kf = KalmanPredictor("cv", params={"q": 1.0, "r": 0.1}).fit(synthetic_4users)
     tr = synthetic_4users[0]
     other = TrialSet([tr.replace(target_names=("a", "b", "c", "d", "e", "f"))], "x", synthetic_4users.state_names)
-    with pytest.raises(ValueError, match="the predictor was fit on"):
+    with pytest.raises(ValueError, match=r"KalmanPredictor was fitted on targets .*not in the fit: \[.a., .b.,"):
         kf.predict(make_windows(other, 20, 5), 5)
 
 
@@ -246,7 +257,7 @@ def test_on_jigsaws_the_tuned_singer_filter_beats_hold_at_every_horizon(jigsaws_
         assert mae <= np.mean([hold.value("mae", v, step) for v in TARGETS])
 
 
-@pytest.mark.parametrize("pred", [KalmanPredictor("cv", objective="mle", mode="stream", tune_stride=10),
+@pytest.mark.parametrize("pred", [KalmanPredictor("cv", objective="mle", filtering="stream", tune_stride=10),
                                   IMMPredictor(objective="mle", tune_stride=40)], ids=["kf-stream", "imm"])
 def test_the_likelihood_objective_on_data_with_missing_observations(pred, synthetic_4users, rng):
     pred.fit(_with_missing(synthetic_4users, rng))

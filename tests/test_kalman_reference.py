@@ -126,6 +126,43 @@ def test_missing_observations_skip_their_update_like_filterpy(k, rng):
         filter_forecast(ss, z, x0, P0, 10, path="fixed")
 
 
+@pytest.mark.parametrize("mean_form", ["gain", "solve"])
+def test_one_update_step_is_filterpys_update_with_the_observed_components(mean_form, rng):
+    # the update both the engine's general path and the IMM's modes use
+    from filterpy.kalman import KalmanFilter
+
+    ss, _ = _block(MODELS["cv"], 2)  # two position observations, n = 4, m = 2
+    B, n, m = 5, ss.n, ss.m
+    A = rng.normal(size=(B, n, n))
+    P = A @ np.swapaxes(A, 1, 2) + 0.1 * np.eye(n)
+    x = rng.normal(size=(B, n))
+    R = np.array([[0.3, 0.1], [0.1, 0.5]])
+    z = rng.normal(size=(B, m))
+    z[1, 0] = np.nan  # one component missing
+    z[3] = np.nan  # the whole row missing: no update
+    xo, Po, e, S, Se = engine._condition_on(x, P, ss.H, R, z, ss=ss, step=7, mean_form=mean_form)
+    for b in range(B):
+        kf = KalmanFilter(dim_x=n, dim_z=m)
+        kf.x, kf.P, kf.H, kf.R = x[b].reshape(-1, 1).copy(), P[b].copy(), ss.H.copy(), R.copy()
+        obs = np.isfinite(z[b])
+        if obs.any():
+            kf.update(z[b, obs].reshape(-1, 1), R=R[np.ix_(obs, obs)], H=ss.H[obs])
+            np.testing.assert_allclose(e[b, obs], kf.y[:, 0], rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(S[b][np.ix_(obs, obs)], kf.S, rtol=1e-12)
+            loglik = -0.5 * (e[b] @ Se[b] + np.linalg.slogdet(S[b])[1] + obs.sum() * np.log(2 * np.pi))
+            assert loglik == pytest.approx(kf.log_likelihood, rel=1e-12)
+        else:
+            kf.update(None)
+        assert (e[b, ~obs] == 0).all()
+        np.testing.assert_allclose(xo[b], kf.x[:, 0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(Po[b], kf.P, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(xo[3], x[3])
+    broken = StateSpace(np.eye(1), np.zeros((1, 1)), np.ones((1, 1)), np.zeros((1, 1)), "broken(q=0, r=0)")
+    with pytest.raises(FilterError, match=r"broken\(q=0, r=0\).*not positive definite at step 7, window 1"):
+        engine._condition_on(np.zeros((2, 1)), np.array([[[1.0]], [[0.0]]]), broken.H, broken.R,
+                             np.ones((2, 1)), ss=broken, step=7)
+
+
 def test_time_varying_measurement_noise_matches_filterpy(rng):
     model = MODELS["singer"]
     ss, P0 = model.state_space(), model.prior_cov()

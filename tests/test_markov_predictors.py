@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from sklearn.exceptions import NotFittedError
 
-from dvbase.checks import check_predictor
+from dvbase.checks import parametrize_with_checks, predictor_checks
 from dvbase.data import TrialSet, leave_one_user_out, load_jigsaws, make_windows
 from dvbase.data.synthetic import make_synthetic
 from dvbase.markov import (HMMFilter, HMMPredictor, KinematicFeatures, MarkovChain, MarkovChainOraclePredictor,
@@ -119,11 +119,18 @@ PREDICTORS = [
 ]
 
 
-@pytest.mark.parametrize("pred", PREDICTORS, ids=lambda p: f"{type(p).__name__}-{p.get_params().get('duration')}")
-def test_markov_methods_conform(pred, small_synthetic):
-    passed = check_predictor(pred, small_synthetic)
-    assert "no look-ahead" in passed and "determinism" in passed
-    assert ("no label reading" in passed) == (not pred.oracle)
+def _markov_id(p):
+    return f"{type(p).__name__}-{p.get_params().get('duration')}"
+
+
+@parametrize_with_checks(PREDICTORS, ids=_markov_id)
+def test_markov_methods_conform(check, small_synthetic):
+    check(small_synthetic)
+
+
+@pytest.mark.parametrize("pred", PREDICTORS, ids=_markov_id)
+def test_only_non_oracles_are_checked_for_label_reading(pred):
+    assert ("no label reading" in [n for n, _ in predictor_checks(pred)]) == (not pred.oracle)
 
 
 def test_oracle_flags():
@@ -202,12 +209,16 @@ def test_vocabulary_mismatch_raises(split, test_windows):
     train, valid, test = split
     renamed = TrialSet(test.trials, test.name, tuple(f"S{k}" for k in range(test.n_states)))
     w = make_windows(renamed, t_obs=10, horizon=5)
+    # the base class checks the vocabulary once for every family, naming what differs
     for p in (MarkovChainOraclePredictor(), SemiMarkovOraclePredictor(), HMMPredictor(emission_weight=0.3)):
         p.fit(train, valid)
-        with pytest.raises(ValueError, match="state vocabulary mismatch"):
+        with pytest.raises(ValueError, match=rf"{type(p).__name__} was fitted on states .*not in the fit: \['S0'"):
             p.predict_states(w, 5)
-    with pytest.raises(ValueError, match="state vocabulary mismatch"):
+    with pytest.raises(ValueError, match=r"HMMFilter was fitted on states .*; missing: \['G1'"):
         HMMFilter(emission_weight=0.3).fit(train).estimate(w)
+    shuffled = TrialSet(test.trials, test.name, test.state_names[::-1])
+    with pytest.raises(ValueError, match="the same names in another order"):
+        MarkovChainOraclePredictor().fit(train).predict_states(make_windows(shuffled, t_obs=10, horizon=5), 5)
     with pytest.raises(ValueError, match="validation trials"):
         HMMFilter().fit(train, TrialSet(valid.trials, valid.name, renamed.state_names))
 

@@ -3,16 +3,15 @@ import pytest
 from sklearn.exceptions import NotFittedError
 from sklearn.utils.validation import check_is_fitted
 
-from dvbase.checks import ConformanceError, check_predictor
+from dvbase.checks import ConformanceError, check_predictor, parametrize_with_checks
 from dvbase.data import make_windows
 from dvbase.forecast import StateForecast, StatePredictor, TrajectoryForecast, TrajectoryPredictor
 from dvbase.reference import HoldPredictor, PersistOraclePredictor, PriorPredictor
 
 
-@pytest.mark.parametrize("pred", [HoldPredictor(), PriorPredictor(alpha=0.5), PersistOraclePredictor()])
-def test_reference_predictors_conform(pred, small_synthetic):
-    passed = check_predictor(pred, small_synthetic)
-    assert "no look-ahead" in passed and "determinism" in passed
+@parametrize_with_checks([HoldPredictor(), PriorPredictor(alpha=0.5), PersistOraclePredictor()])
+def test_reference_predictors_conform(check, small_synthetic):
+    check(small_synthetic)
 
 
 def test_hold_repeats_last_position(small_synthetic):
@@ -98,6 +97,26 @@ class BadInit(HoldPredictor):
 def test_checker_catches(pred, check, small_synthetic):
     with pytest.raises(ConformanceError, match=f"check '{check}'"):
         check_predictor(pred, small_synthetic)
+
+
+def test_the_reference_predictors_get_the_base_class_checks(small_synthetic):
+    tr = small_synthetic[0]
+    w = make_windows(small_synthetic, t_obs=5, horizon=3)
+    TrialSet = type(small_synthetic)
+    renamed = tr.replace(target_names=tuple("abcdef"))
+    other_targets = make_windows(TrialSet([renamed], "other", small_synthetic.state_names), t_obs=5, horizon=3)
+    states = [f"S{k}" for k in range(small_synthetic.n_states)]
+    other_states = make_windows(TrialSet([tr], "other", states), t_obs=5, horizon=3)
+    hold = HoldPredictor().fit(small_synthetic)
+    with pytest.raises(ValueError, match=r"HoldPredictor was fitted on targets .* \(of 'other'\) have"):
+        hold.predict(other_targets, 3)
+    with pytest.raises(ValueError, match="horizon must be a whole number >= 1"):
+        hold.predict(w, 0)
+    with pytest.raises(ValueError, match="no windows to forecast"):
+        hold.predict(w.subset(np.array([], dtype=int)), 3)
+    for pred in (PriorPredictor(), PersistOraclePredictor()):
+        with pytest.raises(ValueError, match=rf"{type(pred).__name__} was fitted on states"):
+            pred.fit(small_synthetic).predict(other_states, 3)
 
 
 def test_unfitted_predict_raises():

@@ -62,6 +62,34 @@ def test_past_is_cut_at_t(ts):
     np.testing.assert_array_equal(p.kinematics[-5:], w.kinematics[10])
 
 
+def test_by_trial_cuts_each_trial_after_the_last_row_its_windows_observe(ts):
+    w = make_windows(ts, t_obs=5, horizon=3, stride=4)
+    w = w.subset(np.flatnonzero((w.trial_index == 2) | (w.t < 30))[::-1])  # windows out of order
+    seen = np.zeros(len(w), dtype=int)
+    for sel, past in w.by_trial():
+        k = int(w.trial_index[sel[0]])
+        assert (w.trial_index[sel] == k).all() and (np.diff(sel) > 0).all()
+        assert len(past) == w.t[sel].max() + 1 and past.trial_id == ts[k].trial_id
+        np.testing.assert_array_equal(past.targets, ts[k].targets[:len(past)])
+        seen[sel] += 1
+    assert (seen == 1).all()
+    # a trial whose last row a window observes is handed over whole
+    full = make_windows(ts[0], t_obs=5, horizon=0)
+    assert next(full.by_trial())[1] is full.trials[0]
+
+
+def test_causal_windows_observe_the_same_rows_and_nothing_after(ts):
+    w = make_windows(ts, t_obs=5, horizon=3, stride=3).subset(np.array([20, 2, 5, 12]))
+    c = w.causal()
+    assert c.horizon == 0 and c.future_targets.shape == (4, 0, 1)
+    np.testing.assert_array_equal(c.t, w.t)
+    for name in ("kinematics", "targets", "states", "events", "frame_index"):
+        np.testing.assert_array_equal(getattr(c, name), getattr(w, name))
+    np.testing.assert_array_equal(c.features("f"), w.features("f"))
+    assert [len(tr) for tr in c.trials] == [w.t[w.trial_index == k].max() + 1 for k in np.unique(w.trial_index)]
+    assert c.state_names == w.state_names and c.target_names == w.target_names
+
+
 def test_bad_window_arguments(ts):
     for kw in ({"t_obs": 0}, {"horizon": -1}, {"stride": 0}):
         with pytest.raises(ValueError):

@@ -180,6 +180,81 @@ def _at(a: np.ndarray, t: int):
     return a if a.ndim == 2 else a[..., t, :, :]
 
 
+def _condition_on(x, P, H, R, z, *, ss: StateSpace, step: int, mean_form: str = "gain"):
+    """One Kalman update (Joseph form) of ``B`` states by observations with holes.
+
+    A missing (NaN) component of ``z`` is skipped: its row of ``H`` is zeroed and its
+    noise set to 1, so it neither moves the state nor counts in the innovation. The
+    update of the general path (:func:`filter_general`) and of every IMM mode with
+    vector observations (:func:`~dvbase.kalman.imm.imm_filter`).
+
+    Parameters
+    ----------
+    x : ndarray, shape (B, n)
+        Prior means.
+    P : ndarray, shape (B, n, n)
+        Prior covariances.
+    H : ndarray, shape (m, n)
+        Observation matrix.
+    R : ndarray, shape (m, m) or (B, m, m)
+        Measurement noise.
+    z : ndarray, shape (B, m)
+        Observations; NaN marks a missing component.
+    ss : StateSpace
+        Named in the error.
+    step : int
+        Named in the error.
+    mean_form : {"gain", "solve"}, default "gain"
+        The mean's correction as ``K e`` (the Kalman filter's) or as ``P H' (S^-1 e)``
+        (the IMM's). The two agree up to round-off; each caller keeps its own, so
+        every number stays what it was.
+
+    Returns
+    -------
+    x : ndarray, shape (B, n)
+        Posterior means.
+    P : ndarray, shape (B, n, n)
+        Posterior covariances.
+    e : ndarray, shape (B, m)
+        Innovations, 0 where missing.
+    S : ndarray, shape (B, m, m)
+        Innovation covariances (1 on the diagonal of a missing component).
+    Se : ndarray, shape (B, m)
+        ``S^-1 e``, for the likelihood (``e' S^-1 e``).
+
+    Raises
+    ------
+    FilterError
+        An innovation covariance that is not positive definite, naming the model,
+        the step and the window.
+    """
+    B, m = z.shape
+    obs = np.isfinite(z)  # (B, m)
+    Rt = np.broadcast_to(R, (B, m, m))
+    if obs.all():
+        Hb, Rb = H, Rt
+        e = z - x @ H.T
+    else:
+        # a missing component: zero its row of H and make its noise 1, so it
+        # neither moves the state nor counts in the likelihood
+        Hb = np.where(obs[:, :, None], H, 0.0)
+        keep = obs[:, :, None] & obs[:, None, :]
+        Rb = np.where(keep, Rt, 0.0) + np.where(~obs, 1.0, 0.0)[:, :, None] * np.eye(m)
+        e = np.where(obs, z - x @ H.T, 0.0)
+    PHt = P @ np.swapaxes(Hb, -1, -2)  # (B, n, m)
+    S = Hb @ PHt + Rb
+    _check_pd(S, ss, "the innovation covariance", step)
+    K = np.swapaxes(_solve_sym(S, np.swapaxes(PHt, -1, -2)), -1, -2)  # (B, n, m)
+    Se = _solve_sym(S, e[:, :, None])[:, :, 0]
+    if mean_form == "gain":
+        x = x + np.einsum("bnm,bm->bn", K, e)
+    else:
+        x = x + (PHt @ Se[:, :, None])[:, :, 0]
+    IKH = np.eye(P.shape[-1]) - K @ Hb
+    P = IKH @ P @ np.swapaxes(IKH, -1, -2) + K @ Rb @ np.swapaxes(K, -1, -2)
+    return x, P, e, S, Se
+
+
 def _check_inputs(ss: StateSpace, z, x0, P0):
     z = np.asarray(z, dtype=np.float64)
     if z.ndim != 3 or z.shape[2] != ss.m:
@@ -400,7 +475,6 @@ def filter_general(ss: StateSpace, z: np.ndarray, x0: np.ndarray, P0: np.ndarray
     Ra = ss.R if R is None else np.asarray(R, dtype=np.float64)
     x = x0.copy()
     P = np.array(np.broadcast_to(P0, (B, n, n)))
-    I = np.eye(n)
     quad, logdet, count = np.zeros(B), np.zeros(B), np.zeros(B)
     xs = np.empty((B, T, n)) if return_all else None
     Ps = np.empty((B, T, n, n)) if return_all else None
@@ -410,28 +484,9 @@ def filter_general(ss: StateSpace, z: np.ndarray, x0: np.ndarray, P0: np.ndarray
             P = F @ P @ F.T + _at(Qa, t)
         obs = np.isfinite(z[:, t])  # (B, m)
         if obs.any():
-            Rt = np.broadcast_to(_at(Ra, t), (B, m, m))
-            full = obs.all()
-            if full:
-                Hb, Rb = H, Rt
-                e = z[:, t] - x @ H.T
-            else:
-                # a missing component: zero its row of H and make its noise 1, so it
-                # neither moves the state nor counts in the likelihood
-                Hb = np.where(obs[:, :, None], H, 0.0)
-                keep = obs[:, :, None] & obs[:, None, :]
-                Rb = np.where(keep, Rt, 0.0) + np.where(~obs, 1.0, 0.0)[:, :, None] * np.eye(m)
-                e = np.where(obs, z[:, t] - x @ H.T, 0.0)
-            HbT = np.swapaxes(Hb, -1, -2)
-            PHt = P @ HbT  # (B, n, m)
-            S = Hb @ PHt + Rb
-            _check_pd(S, ss, "the innovation covariance", t)
-            Kt = np.swapaxes(_solve_sym(S, np.swapaxes(PHt, -1, -2)), -1, -2)  # (B, n, m)
-            x = x + np.einsum("bnm,bm->bn", Kt, e)
-            IKH = I - Kt @ Hb
-            P = IKH @ P @ np.swapaxes(IKH, -1, -2) + Kt @ Rb @ np.swapaxes(Kt, -1, -2)
+            x, P, e, S, Se = _condition_on(x, P, H, _at(Ra, t), z[:, t], ss=ss, step=t)
             if t >= loglik_from:
-                quad += np.einsum("bm,bm->b", e, _solve_sym(S, e[:, :, None])[:, :, 0])
+                quad += np.einsum("bm,bm->b", e, Se)
                 logdet += _logdet(S)
                 count += obs.sum(axis=1)
         if return_all:

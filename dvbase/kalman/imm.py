@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import logsumexp
 
-from .engine import LOG_2PI, FilterError, _check_pd, _logdet, _solve_sym, single_blas_thread
+from .engine import LOG_2PI, FilterError, _check_pd, _condition_on, _logdet, _not_pd, single_blas_thread
 from .models import StateSpace
 
 
@@ -197,10 +197,8 @@ def _update_scalar(x, P, z, modes: _Modes, step):
     bad = obs[:, None] & ~(S > 0)
     if bad.any():
         b, k = np.argwhere(bad)[0]
-        raise FilterError(f"{modes.models[k].name}: the innovation covariance is not positive "
-                          f"definite at step {step}, window {b} (variance {S[b, k]:.3g}); the "
-                          "model's noise parameters give a singular or negative covariance "
-                          "(raise r, q or q_pos)")
+        raise _not_pd(modes.models[k], "the innovation covariance",
+                      f"at step {step}, window {b} (variance {S[b, k]:.3g})")
     S = np.where(obs[:, None], S, 1.0)
     e = np.where(obs[:, None], np.where(obs, z, 0.0)[:, None] - hx, 0.0)  # (B, K)
     g = np.where(obs[:, None], 1.0 / S, 0.0)
@@ -212,31 +210,13 @@ def _update_scalar(x, P, z, modes: _Modes, step):
 
 
 def _update_vector(x, P, z, modes: _Modes, step):
-    """Update every mode with ``z`` (B, m); NaN components are skipped (Joseph form)."""
-    B, K, n = x.shape
-    m = z.shape[1]
+    """Update every mode with ``z`` (B, m); NaN components are skipped (Joseph form,
+    :func:`~dvbase.kalman.engine._condition_on`)."""
     obs = np.isfinite(z)
-    xo, Po, logL = np.empty_like(x), np.empty_like(P), np.zeros((B, K))
-    for k in range(K):
-        H, R = modes.H[k], modes.R[k]
-        if obs.all():
-            Hb, Rb = np.broadcast_to(H, (B, m, n)), np.broadcast_to(R, (B, m, m))
-            e = z - x[:, k] @ H.T
-        else:
-            # a missing component: zero its row of H and make its noise 1, so it
-            # neither moves the state nor counts in the likelihood
-            Hb = np.where(obs[:, :, None], H, 0.0)
-            Rb = (np.where(obs[:, :, None] & obs[:, None, :], R, 0.0)
-                  + np.where(~obs, 1.0, 0.0)[:, :, None] * np.eye(m))
-            e = np.where(obs, z - x[:, k] @ H.T, 0.0)
-        PHt = P[:, k] @ np.swapaxes(Hb, -1, -2)  # (B, n, m)
-        S = Hb @ PHt + Rb
-        _check_pd(S, modes.models[k], "the innovation covariance", step)
-        Kg = np.swapaxes(_solve_sym(S, np.swapaxes(PHt, -1, -2)), -1, -2)
-        Se = _solve_sym(S, e[:, :, None])[:, :, 0]
-        xo[:, k] = x[:, k] + (PHt @ Se[:, :, None])[:, :, 0]
-        IKH = np.eye(n) - Kg @ Hb
-        Po[:, k] = IKH @ P[:, k] @ np.swapaxes(IKH, -1, -2) + Kg @ Rb @ np.swapaxes(Kg, -1, -2)
+    xo, Po, logL = np.empty_like(x), np.empty_like(P), np.zeros(x.shape[:2])
+    for k in range(modes.K):
+        xo[:, k], Po[:, k], e, S, Se = _condition_on(x[:, k], P[:, k], modes.H[k], modes.R[k], z,
+                                                     ss=modes.models[k], step=step, mean_form="solve")
         logL[:, k] = -0.5 * ((e * Se).sum(axis=1) + _logdet(S) + obs.sum(axis=1) * LOG_2PI)
     return xo, Po, logL, obs.any(axis=1)
 

@@ -12,37 +12,39 @@ noise intensities cannot overfit tens of thousands of windows, and one validatio
 user alone would make the choice depend on one surgeon's style): the axis scales,
 the noise tuning (:mod:`dvbase.kalman.tuning`) and the covariance scale.
 
-Modes (``mode=``):
+What the filter runs over (``filtering=``; not to be confused with an IMM's motion
+``modes``):
 
 - ``"window"`` (default): the filter sees only each window's ``t_obs`` observed
   rows, like the learned models, and starts afresh in every window.
 - ``"stream"``: the filter runs over the trial's whole past up to the window's
-  last observed row (``windows.past``), as a deployed filter would; a trial is
-  filtered once for all its windows. Its state has converged, so it knows more
+  last observed row (``windows.by_trial()``), as a deployed filter would; a trial
+  is filtered once for all its windows. Its state has converged, so it knows more
   about the current velocity than a 2 s window can tell.
 
-Both see no row after the window's last observed one.
+Both see no row after the window's last observed one. The input checks (fitted,
+horizon, target names) are the base class's (:class:`~dvbase.forecast.Predictor`).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from sklearn.utils.validation import check_is_fitted
 
 from ..data.windows import make_windows
-from ..forecast import TrajectoryForecast, TrajectoryPredictor, check_horizon
+from ..forecast import TRAJECTORY, TrajectoryForecast, TrajectoryPredictor
 from . import tuning
 from .engine import single_blas_thread
 from .models import MODELS, make_model
 from .runners import axis_scale, from_series, imm_stream, imm_windows, kf_stream, kf_windows, to_series
 
-MODES = ("window", "stream")
+FILTERING = ("window", "stream")
 
 
 def _check_common(est):
     name = type(est).__name__
-    if est.mode not in MODES:
-        raise ValueError(f"{name}: mode must be one of {MODES}, got {est.mode!r}")
+    if est.filtering not in FILTERING:
+        raise ValueError(f"{name}: filtering (what the filter runs over) must be one of {FILTERING}, "
+                         f"got {est.filtering!r}; an IMM's motion models are its modes=")
     if est.objective not in tuning.OBJECTIVES:
         raise ValueError(f"{name}: objective must be one of {tuning.OBJECTIVES}, got {est.objective!r}")
     for attr in ("tune_step", "t_obs", "tune_stride"):
@@ -74,18 +76,6 @@ def _window_index(windows, r):
     return series, t
 
 
-def _past_trials(windows):
-    """Each trial of the windows cut after its last window (``windows.past``), and
-    the windows' trial index remapped to that list."""
-    uniq = np.unique(windows.trial_index)
-    trials = []
-    for k in uniq:
-        sel = np.flatnonzero(windows.trial_index == k)
-        trials.append(windows.past(int(sel[np.argmax(windows.t[sel])])))
-    remap = np.searchsorted(uniq, windows.trial_index)
-    return trials, remap
-
-
 class _FilterPredictor(TrajectoryPredictor):
     """What the Kalman and IMM predictors share: scaling, tuning data, forecasting."""
 
@@ -113,7 +103,7 @@ class _FilterPredictor(TrajectoryPredictor):
         w = self._tuning_windows(data)
         Z = to_series(w.targets, self.axis_scale_)
         Y = to_series(w.future_targets, self.axis_scale_)
-        if self.mode == "window":
+        if self.filtering == "window":
             return {"Z": Z, "Y": Y}
         series, t = _window_index(w, len(self.axis_scale_))
         return {"Z": Z, "Y": Y, "z": _stream_series(list(data), self.axis_scale_), "series": series, "t": t}
@@ -127,28 +117,26 @@ class _FilterPredictor(TrajectoryPredictor):
 
     def _predict_arrays(self, windows):
         """The windows as series: observed Z (N r, T), or for stream mode each
-        trial's past (``windows.past``) with every (window, axis)'s row and time."""
-        if tuple(windows.target_names) != self.target_names_:
-            raise ValueError(f"{type(self).__name__}: windows have targets {windows.target_names}, "
-                             f"the predictor was fit on {self.target_names_}")
-        if self.mode == "window":
+        trial's past (``windows.by_trial()``) with every (window, axis)'s row and time."""
+        if self.filtering == "window":
             return {"Z": to_series(windows.targets, self.axis_scale_)}
         r = len(self.axis_scale_)
-        trials, remap = _past_trials(windows)
+        trials, remap = [], np.empty(len(windows), dtype=np.int64)
+        for j, (sel, past) in enumerate(windows.by_trial()):
+            trials.append(past)
+            remap[sel] = j
         return {"z": _stream_series(trials, self.axis_scale_),
                 "series": (remap[:, None] * r + np.arange(r)).ravel(), "t": np.repeat(windows.t, r)}
 
     @single_blas_thread
-    def predict_trajectory(self, windows, horizon) -> TrajectoryForecast:
-        """Forecast every window ``horizon`` steps ahead.
+    def _predict_trajectory(self, windows, H) -> TrajectoryForecast:
+        """Forecast every (checked, causal) window ``H`` steps ahead.
 
         Returns
         -------
         TrajectoryForecast
             ``mean`` (N, H, r) in the targets' units, ``cov`` (N, H, r, r), diagonal.
         """
-        check_is_fitted(self)
-        H = check_horizon(horizon)
         N, r = len(windows), len(self.axis_scale_)
         mean, var = self._series_forecast(self._predict_arrays(windows), H)
         mean, var = from_series(mean, var * self.cov_scale_, N, self.axis_scale_)
@@ -166,8 +154,9 @@ class KalmanPredictor(_FilterPredictor):
     model : {"cv", "ca", "singer", "hold"}, default "singer"
         Constant velocity, constant acceleration, Singer / damped velocity, or a
         position random walk (see :mod:`dvbase.kalman.models`).
-    mode : {"window", "stream"}, default "window"
-        Filter each observation window afresh, or the trial's whole past.
+    filtering : {"window", "stream"}, default "window"
+        What the filter runs over: each observation window afresh, or the trial's
+        whole past (see the module docstring).
     objective : {"mae", "mle"}, default "mae"
         Noise tuning: MAE at ``tune_step`` (the benchmark's measure; the search
         contains ``hold``, so the tuned filter is never worse than ``hold`` on the
@@ -199,10 +188,10 @@ class KalmanPredictor(_FilterPredictor):
         Score of the chosen parameters, ``hold``'s score, how many were tried.
     """
 
-    def __init__(self, model: str = "singer", mode: str = "window", objective: str = "mae",
+    def __init__(self, model: str = "singer", filtering: str = "window", objective: str = "mae",
                  tune_step: int = 10, t_obs: int = 20, tune_stride: int = 5, params: dict | None = None):
         self.model = model
-        self.mode = mode
+        self.filtering = filtering
         self.objective = objective
         self.tune_step = tune_step
         self.t_obs = t_obs
@@ -219,7 +208,7 @@ class KalmanPredictor(_FilterPredictor):
         if self.params is not None:
             self.model_ = make_model(self.model, dt=self.dt_, **self.params)
             self.tuning_ = None
-        elif self.mode == "window":
+        elif self.filtering == "window":
             self.tuning_ = tuning.tune_kf_window(self.model, self.dt_, arrays["Z"], arrays["Y"],
                                                  objective=self.objective, step=step)
             self.model_ = make_model(self.model, dt=self.dt_, **self.tuning_.params)
@@ -228,11 +217,10 @@ class KalmanPredictor(_FilterPredictor):
                                                   arrays["t"], arrays["Y"], self.objective, step)
             self.tuning_ = tuning.coordinate_search(evaluate, tuning.kf_grid(self.model, self.dt_),
                                                     tuning.hold_limit(self.model, self.dt_))
-            y = arrays["Y"][:, step - 1]
-            self.tuning_.hold_score = float(np.nanmean(np.abs(arrays["Z"][:, -1] - y)))
+            self.tuning_.hold_score = tuning.hold_score(arrays["Z"], arrays["Y"], step)
             self.model_ = make_model(self.model, dt=self.dt_, **self.tuning_.params)
         if self.objective == "mle":
-            self.cov_scale_ = (tuning.kf_profile_scale(self.model_, arrays["Z"]) if self.mode == "window"
+            self.cov_scale_ = (tuning.kf_profile_scale(self.model_, arrays["Z"]) if self.filtering == "window"
                                else tuning.kf_stream_scale(self.model_, arrays["z"]))
         else:
             self.cov_scale_ = self._calibrate(arrays)
@@ -241,7 +229,7 @@ class KalmanPredictor(_FilterPredictor):
         return self
 
     def _series_forecast(self, arrays, H):
-        if self.mode == "window":
+        if self.filtering == "window":
             return kf_windows(self.model_, arrays["Z"], H)
         return kf_stream(self.model_, arrays["z"], arrays["series"], arrays["t"], H)
 
@@ -252,8 +240,8 @@ class IMMPredictor(_FilterPredictor):
     Parameters
     ----------
     modes : tuple of str, default ("hold", "cv", "ca")
-        Distinct motion models (``hold``, ``cv``, ``ca``, ``singer``).
-    mode, objective, tune_step, t_obs : see :class:`KalmanPredictor`
+        Distinct motion models (``hold``, ``cv``, ``ca``, ``singer``), the IMM's modes.
+    filtering, objective, tune_step, t_obs : see :class:`KalmanPredictor`
     tune_stride : int, default 80
         Rows between tuning windows: an IMM evaluation filters every tuning window,
         so the coordinate search runs on a sparser set than the Kalman filters' grid
@@ -275,10 +263,10 @@ class IMMPredictor(_FilterPredictor):
     tuning_ : TuningResult or None
     """
 
-    def __init__(self, modes: tuple = ("hold", "cv", "ca"), mode: str = "window", objective: str = "mae",
+    def __init__(self, modes: tuple = ("hold", "cv", "ca"), filtering: str = "window", objective: str = "mae",
                  tune_step: int = 10, t_obs: int = 20, tune_stride: int = 80, params: dict | None = None):
         self.modes = modes
-        self.mode = mode
+        self.filtering = filtering
         self.objective = objective
         self.tune_step = tune_step
         self.t_obs = t_obs
@@ -287,6 +275,9 @@ class IMMPredictor(_FilterPredictor):
 
     @single_blas_thread
     def fit(self, train, valid=None):
+        if isinstance(self.modes, str):
+            raise ValueError(f"IMMPredictor: modes must be a sequence of motion models such as ('hold', 'cv'), "
+                             f"got the string {self.modes!r} (what the filter runs over is filtering=)")
         kinds = tuple(self.modes)
         for k in kinds:
             if k not in tuning.MODE_PARAMS:
@@ -300,8 +291,7 @@ class IMMPredictor(_FilterPredictor):
             evaluate = tuning.imm_objective(kinds, self.dt_, self.objective, self.tune_step, **arrays)
             self.tuning_ = tuning.coordinate_search(evaluate, tuning.imm_grid(kinds, self.dt_),
                                                     tuning.imm_start(kinds, self.dt_))
-            y = arrays["Y"][:, self.tune_step - 1]
-            self.tuning_.hold_score = float(np.nanmean(np.abs(arrays["Z"][:, -1] - y)))
+            self.tuning_.hold_score = tuning.hold_score(arrays["Z"], arrays["Y"], self.tune_step)
             self.imm_ = tuning.make_imm(kinds, self.dt_, self.tuning_.params)
         self.cov_scale_ = self._calibrate(arrays) if self.objective == "mae" else 1.0
         if self.tuning_ is not None:
@@ -309,7 +299,7 @@ class IMMPredictor(_FilterPredictor):
         return self
 
     def _series_forecast(self, arrays, H, with_modes=False):
-        if self.mode == "window":
+        if self.filtering == "window":
             mean, var, mu = imm_windows(self.imm_, arrays["Z"], H)
         else:
             mean, var, mu = imm_stream(self.imm_, arrays["z"], arrays["series"], arrays["t"], H)
@@ -317,7 +307,18 @@ class IMMPredictor(_FilterPredictor):
 
     @single_blas_thread
     def mode_probabilities(self, windows) -> np.ndarray:
-        """Mode probabilities after each window's last observation, shape (N, r, K)."""
-        check_is_fitted(self)
+        """Mode probabilities after each window's last observation.
+
+        Parameters
+        ----------
+        windows : dvbase.data.Windows
+            N >= 1 observation windows (checked as for :meth:`predict_trajectory`).
+
+        Returns
+        -------
+        ndarray, shape (N, r, K)
+            Per window and target axis, the probability of each of the K ``modes``.
+        """
+        windows = self._checked(windows, TRAJECTORY)
         _, _, mu = self._series_forecast(self._predict_arrays(windows), 1, with_modes=True)
         return mu.reshape(len(windows), len(self.axis_scale_), -1)

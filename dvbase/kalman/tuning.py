@@ -138,6 +138,26 @@ def _configs(kind: str, dt: float):
     return out
 
 
+def hold_score(Z: np.ndarray, Y: np.ndarray, step: int) -> float:
+    """``hold``'s MAE at horizon ``step`` on tuning windows: the score a tuned filter must not lose to.
+
+    Parameters
+    ----------
+    Z : ndarray, shape (B, T)
+        Observed standardized series; ``hold`` forecasts the last row.
+    Y : ndarray, shape (B, H)
+        Their futures, H >= ``step``.
+    step : int
+        Horizon step, 1-based.
+
+    Returns
+    -------
+    float
+        Mean absolute error over the windows with a finite last row and future at ``step``.
+    """
+    return float(np.nanmean(np.abs(Z[:, -1] - Y[:, step - 1])))
+
+
 def _usable(Z, Y, step):
     ok = np.isfinite(Z).all(axis=1) & np.isfinite(Y[:, step - 1])
     return Z[ok], Y[ok]
@@ -176,7 +196,7 @@ def tune_kf_window(kind: str, dt: float, Z: np.ndarray, Y: np.ndarray, *, object
         raise ValueError("no fully observed tuning window")
     B, T = Z.shape
     y = Y[:, step - 1]
-    hold = float(np.mean(np.abs(Z[:, -1] - y)))
+    hold = hold_score(Z, Y, step)
     cands = []
     if objective == "mae":
         for p, model in _configs(kind, dt):
@@ -200,7 +220,8 @@ def tune_kf_window(kind: str, dt: float, Z: np.ndarray, Y: np.ndarray, *, object
             if not (S > 0).all():
                 continue
             cands.append((p, model, None))
-            scores.append(_profile_nll(np.einsum("it,ij,jt->t", A, G, A) / S, np.log(S), B))
+            quad = (np.einsum("it,ij,jt->t", A, G, A) / S).sum()
+            scores.append(_profile_nll(quad, B * np.log(S).sum(), B * len(S)))
         scores = np.array(scores)
     if not len(cands):
         raise ValueError(f"no valid {kind} configuration in the grid")
@@ -234,17 +255,17 @@ def kf_innovation_weights(model: MotionModel, T: int):
     return A, S
 
 
-def _profile_nll(quad_per_step, logS, B):
+def _profile_nll(quad, logdet, n):
     """Minus the innovation log-likelihood per observation with the variance scale profiled out.
 
-    ``quad_per_step`` (T',) sums ``e^2 / S`` over windows at each step, ``logS`` (T',)
-    the unit-scale log variances, ``B`` windows.
+    ``quad`` sums ``e^2 / S`` and ``logdet`` the unit-scale ``log S`` over the ``n``
+    scored observations (window mode: every window at every step; stream mode:
+    every observed row of every series); ``inf`` where the innovations are all 0.
     """
-    n = B * len(logS)
-    c = quad_per_step.sum() / n
+    c = quad / n
     if not c > 0:
         return np.inf
-    return 0.5 * (np.log(2 * np.pi * c) + 1.0 + B * logS.sum() / n)
+    return 0.5 * (np.log(2 * np.pi * c) + 1.0 + logdet / n)
 
 
 def kf_profile_scale(model: MotionModel, Z: np.ndarray) -> float:
@@ -391,9 +412,7 @@ def kf_stream_nll(model: MotionModel, z: np.ndarray) -> float:
     model : MotionModel
     z : ndarray, shape (S, L)
     """
-    quad, logdet, n = _stream_innovations(model, z)
-    c = quad / n
-    return 0.5 * (np.log(2 * np.pi * c) + 1.0 + logdet / n) if c > 0 else np.inf
+    return _profile_nll(*_stream_innovations(model, z))
 
 
 def kf_stream_scale(model: MotionModel, z: np.ndarray) -> float:

@@ -13,8 +13,9 @@ fit, so the model can be used with hmmlearn's own tools; the filter itself is
 Consecutive frames at 10 Hz are far from independent given the state, so raw
 emission likelihoods make the filter over-confident and jumpy; ``emission_weight``
 w < 1 tempers them (``w * log p(x | s)``), and ``"auto"`` picks w on a validation
-user by a score of the filtered beliefs (the Brier score by default). ``duration="semi-markov"`` swaps the chain for the
-explicit-duration model (:mod:`dvbase.markov.semimarkov`) in the filter.
+user by a score of the filtered beliefs (``select_by``, the Brier score by default).
+``duration="semi-markov"`` swaps the chain for the explicit-duration model
+(:mod:`dvbase.markov.semimarkov`) in the filter.
 
 Treatment of a state with no (or fewer than m + 1) training frames: its emission is
 the Gaussian of all labeled training frames; a state with no training transitions
@@ -76,9 +77,10 @@ class HMMFilter(StateEstimator):
         shrinkage that keeps rare states' covariances well conditioned).
     emission_weight : float or "auto", default "auto"
         Exponent w of the emission likelihoods; ``"auto"`` picks it from
-        ``weight_grid`` by the filtered log-loss on the validation trials (or, when
-        ``fit`` is given none, on one training user drawn with ``random_state``,
-        fitting on the others for the choice).
+        ``weight_grid`` by the filtered beliefs' ``select_by`` score (the Brier score
+        by default) on the validation trials (or, when ``fit`` is given none, on one
+        training user drawn with ``random_state``, fitting on the others for the
+        choice).
     weight_grid : tuple of float, default (0.03, 0.1, 0.3, 1.0)
     select_by : {"brier", "accuracy", "log_loss"}, default "brier"
         Validation score of the filtered beliefs that ``"auto"`` minimises (the
@@ -306,12 +308,6 @@ class HMMFilter(StateEstimator):
         -------
         beliefs : ndarray, shape (T, K)
         joint : ndarray, shape (n, K, D), or None
-            None for the geometric (``duration="markov"``) filter.
+            None for the first-order chain's (``duration="geometric"``) filter.
         """
         return self._filter_ll(self._params, self.log_likelihood(trial), keep=np.asarray(rows))
-
-    def estimate(self, windows) -> np.ndarray:
-        """Beliefs at the observed steps, shape (N, t_obs, K) (vocabulary checked)."""
-        check_is_fitted(self, "model_")
-        check_vocabulary(self.state_names_, windows.state_names, f"windows of {windows.trials.name}")
-        return super().estimate(windows)

@@ -15,38 +15,24 @@ Where the current state comes from is what separates the methods:
   propagated through its own dynamics.
 
 All return full probability vectors (N, H, K). Every trial of a window set is
-filtered once, up to the last row any of its windows observes (a causal filter, so
-earlier windows see no later row).
+filtered once, up to the last row any of its windows observes (``windows.by_trial()``
+of the causal windows the base class hands over; a causal filter, so earlier windows
+see no later row). The input checks (fitted, horizon, state vocabulary) are the base
+class's (:class:`~dvbase.forecast.Predictor`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 from sklearn.base import clone
-from sklearn.utils.validation import check_is_fitted
 
 from ..data.trial import UNLABELED
-from ..forecast import ESTIMATE, StateForecast, StatePredictor, check_horizon
+from ..forecast import ESTIMATE, StateForecast, StatePredictor
 from .chain import MarkovChain
 from .hmm import HMMFilter
 from .inference import forecast_chain, forecast_semimarkov
 from .semimarkov import SemiMarkovChain
 from .sequences import check_vocabulary, current_and_elapsed
-
-
-def trials_of(windows):
-    """Per trial of a window set: its windows and its rows up to the last one observed.
-
-    Yields
-    ------
-    sel : ndarray of int, shape (n_k,)
-        Indices of the trial's windows.
-    past : Trial
-        ``windows.past(i)`` of the window with the largest ``t``.
-    """
-    for k in np.unique(windows.trial_index):
-        sel = np.flatnonzero(windows.trial_index == k)
-        yield sel, windows.past(int(sel[np.argmax(windows.t[sel])]))
 
 
 # ------------------------------------------------------------ where the history comes from
@@ -107,11 +93,9 @@ class _HistoryPredictor(StatePredictor):
 
     def _current(self, windows):
         """Current state (-1 before any label) and frames spent in it, shapes (N,)."""
-        check_is_fitted(self, "model_")
-        check_vocabulary(self.state_names_, windows.state_names, f"windows of {windows.trials.name}")
         state = np.empty(len(windows), dtype=np.int64)
         elapsed = np.empty(len(windows), dtype=np.int64)
-        for sel, past in trials_of(windows):
+        for sel, past in windows.by_trial():
             cur, el = current_and_elapsed(self._label_sequence(past))
             state[sel], elapsed[sel] = cur[windows.t[sel]], el[windows.t[sel]]
         return state, elapsed
@@ -121,13 +105,12 @@ class _ChainForecast(_HistoryPredictor):
     def _fit_model(self, train):
         return MarkovChain.fit(train, self.alpha)
 
-    def predict_states(self, windows, horizon) -> StateForecast:
-        """State distributions ``horizon`` steps ahead, ``probs`` (N, horizon, K).
+    def _predict_states(self, windows, h) -> StateForecast:
+        """State distributions ``h`` steps ahead, ``probs`` (N, h, K).
 
         Before the first label of a trial the chain starts from its start
         distribution.
         """
-        h = check_horizon(horizon)
         state, _ = self._current(windows)
         known = state != UNLABELED
         belief = np.broadcast_to(self.model_.startprob, (len(state), self.model_.n_states)).copy()
@@ -141,14 +124,13 @@ class _SemiMarkovForecast(_HistoryPredictor):
         return SemiMarkovChain.fit(train, self.alpha, self.duration, max_duration=self.max_duration,
                                    bandwidth=self.bandwidth, prior_segments=self.prior_segments)
 
-    def predict_states(self, windows, horizon) -> StateForecast:
-        """State distributions ``horizon`` steps ahead, ``probs`` (N, horizon, K).
+    def _predict_states(self, windows, h) -> StateForecast:
+        """State distributions ``h`` steps ahead, ``probs`` (N, h, K).
 
         The forecast conditions on the frames already spent in the current state.
         Before the first label of a trial a segment drawn from the start
         distribution begins.
         """
-        h = check_horizon(horizon)
         state, elapsed = self._current(windows)
         m = self.model_
         probs = np.empty((len(state), h, m.n_states))
@@ -261,27 +243,27 @@ class HMMPredictor(HMMFilter, StatePredictor):
     """The HMM's own forecast: its causal belief propagated through its dynamics
     (``hmm``; ``duration="semi-markov"``: the explicit-duration HMM).
 
-    Parameters are those of :class:`HMMFilter`; it also estimates (``estimate``).
+    Parameters are those of :class:`HMMFilter`, and :meth:`~HMMFilter.filter_trial`
+    is the same causal filter; its one task is the state forecast (``estimate`` is
+    not among its ``tasks``: use an :class:`HMMFilter` for that).
     """
 
     tasks = StatePredictor.tasks
 
-    def predict_states(self, windows, horizon, batch: int = 256) -> StateForecast:
-        """State distributions ``horizon`` steps ahead, ``probs`` (N, horizon, K).
+    def _predict_states(self, windows, h, batch: int = 256) -> StateForecast:
+        """State distributions ``h`` steps ahead, ``probs`` (N, h, K).
 
         Parameters
         ----------
         windows : Windows
-        horizon : int
+            Checked, causal windows (see :meth:`~dvbase.forecast.Predictor.predict_states`).
+        h : int
         batch : int, default 256
             Windows propagated together by the explicit-duration forecast.
         """
-        h = check_horizon(horizon)
-        check_is_fitted(self, "model_")
-        check_vocabulary(self.state_names_, windows.state_names, f"windows of {windows.trials.name}")
         K = len(self.state_names_)
         probs = np.empty((len(windows), h, K))
-        for sel, past in trials_of(windows):
+        for sel, past in windows.by_trial():
             rows = windows.t[sel]
             if self.semimarkov_ is None:
                 beliefs = self.filter_trial(past)
