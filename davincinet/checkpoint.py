@@ -4,7 +4,9 @@ A checkpoint is one ``torch.save`` file of plain containers and tensors (it load
 with ``weights_only=True``, so opening one runs no code). It holds the
 hyperparameters, the model configuration, every state dict, the normalisation
 (scalers fit on the training users), the vocabulary and the input layout; loading
-it gives a predictor whose forecasts equal the saved one's exactly.
+it gives a predictor whose forecasts equal the saved one's exactly. The fit memory
+(``memory``, a cache of this process) is not stored: a loaded predictor has the
+default one.
 
 ::
 
@@ -20,10 +22,11 @@ import tempfile
 import numpy as np
 import torch
 
-from .fusion import CausalTCN, FusionKVE
+from .fusion import FusionKVE
 from .inputs import InputLayout, Standardizer
 from .model import DaVinciNet, ModelConfig
 from .predictors import DaVinciNetPredictor
+from .tcn import CausalTCN
 from .training import FitHistory
 
 FORMAT = "davincinet-checkpoint"
@@ -49,8 +52,12 @@ def _plain(v):
     raise TypeError(f"cannot store a parameter of type {type(v).__name__} in a checkpoint")
 
 
+NOT_STORED = ("memory",)
+"""Parameters a checkpoint leaves out (they do not change a fitted model's forecasts)."""
+
+
 def _params(est, skip=()) -> dict:
-    return {k: _plain(v) for k, v in est.get_params(deep=False).items() if k not in skip}
+    return {k: _plain(v) for k, v in est.get_params(deep=False).items() if k not in skip + NOT_STORED}
 
 
 def _tuples(params: dict, keys) -> dict:

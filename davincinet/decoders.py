@@ -48,7 +48,7 @@ FEEDBACK = {"identity": 0, "softmax": 1, "mean": 2}
 
 
 def attention_decode(Q: Optional[torch.Tensor], keys: Optional[torch.Tensor], y_hist: torch.Tensor,
-                     horizon: int, feedback: int, y_dim: int, increments: bool,
+                     horizon: int, feedback: int, y_dim: int, cumulative: bool,
                      W_d: Optional[torch.Tensor], b_d: Optional[torch.Tensor], v_d: Optional[torch.Tensor],
                      W_e: torch.Tensor, b_e: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor,
                      b_ih: torch.Tensor, b_hh: torch.Tensor, W_o: torch.Tensor, b_o: torch.Tensor,
@@ -65,10 +65,10 @@ def attention_decode(Q: Optional[torch.Tensor], keys: Optional[torch.Tensor], y_
     feedback : int
         0: the output is fed back as it is; 1: its softmax; 2: its first ``y_dim`` values.
     y_dim : int
-    increments : bool
+    cumulative : bool
         The first ``y_dim`` outputs of a step are added to the previous target value
         (the last observed one, then the previous forecast): the decoder predicts
-        each step's change.
+        each step's change, and its forecasts are their running sums.
     W_d, b_d, v_d : Tensor, shapes (q, 2n'), (q,), (1, q), or None
         Attention weights (None without attention).
     W_e, b_e : Tensor, shapes (n', y_dim + q), (n',)
@@ -83,8 +83,8 @@ def attention_decode(Q: Optional[torch.Tensor], keys: Optional[torch.Tensor], y_
     Returns
     -------
     Tensor, shape (B, horizon, out)
-        The outputs of the ``horizon`` unrolled steps (after the increments are
-        added, when ``increments``).
+        The outputs of the ``horizon`` unrolled steps (after the changes are
+        added, when ``cumulative``).
     """
     B = y_hist.shape[0]
     T = y_hist.shape[1]
@@ -103,7 +103,7 @@ def attention_decode(Q: Optional[torch.Tensor], keys: Optional[torch.Tensor], y_
             out = F.linear(torch.cat([d, c], 1), W_o, b_o)
             if bias is not None:
                 out = out + bias
-            if increments:
+            if cumulative:
                 out = torch.cat([y_prev + out[:, :y_dim], out[:, y_dim:]], 1)
             outs.append(out)
             if j + 1 == T + horizon:
@@ -164,13 +164,13 @@ class AttentionDecoder(nn.Module):
     feedback : {"identity", "softmax", "mean"}, default "identity"
         How an output becomes the next previous target: as it is, its softmax
         (state logits), or its first ``y_dim`` values (mean of a mean/variance head).
-    increments : bool, default False
-        Each step outputs the change from the previous target value (see
-        :func:`attention_decode`).
+    cumulative : bool, default False
+        Each step outputs the change from the previous target value, added to it
+        (see :func:`attention_decode`).
     """
 
     def __init__(self, q_dim: int, y_dim: int, out_dim: int, hidden: int = 96, feedback: str = "identity",
-                 increments: bool = False):
+                 cumulative: bool = False):
         super().__init__()
         if feedback not in FEEDBACK:
             raise ValueError(f"feedback must be one of {tuple(FEEDBACK)}, got {feedback!r}")
@@ -178,7 +178,7 @@ class AttentionDecoder(nn.Module):
             raise ValueError(f"feedback 'mean' needs out_dim >= y_dim, got {out_dim} < {y_dim}")
         self.q_dim, self.y_dim, self.out_dim, self.hidden = int(q_dim), int(y_dim), int(out_dim), int(hidden)
         self.feedback = feedback
-        self.increments = bool(increments)
+        self.cumulative = bool(cumulative)
         self.attention = TemporalAttention(self.q_dim, self.hidden) if self.q_dim else None
         self.embed = nn.Linear(self.y_dim + self.q_dim, self.hidden)
         self.cell = nn.LSTMCell(self.hidden, self.hidden)
@@ -223,7 +223,7 @@ class AttentionDecoder(nn.Module):
             Q = None
         fn = compiled_decode() if compiled else attention_decode
         cell = self.cell
-        return fn(Q, keys, y_hist, int(horizon), FEEDBACK[self.feedback], self.y_dim, self.increments,
+        return fn(Q, keys, y_hist, int(horizon), FEEDBACK[self.feedback], self.y_dim, self.cumulative,
                   W_d, b_d, v_d,
                   self.embed.weight, self.embed.bias, cell.weight_ih, cell.weight_hh, cell.bias_ih,
                   cell.bias_hh, self.out.weight, self.out.bias, bias)

@@ -6,10 +6,10 @@ per-frame class probabilities, and a weighted average fuses them, with weights
 selected on a validation user. As built here:
 
 - **Per-modality model**: a causal temporal convolutional network
-  (:class:`CausalTCN`: a 1x1 input projection, residual blocks of two dilated causal
-  convolutions with ReLU, dilations 1, 2, 4, ..., a 1x1 output layer). Its output
-  at row t depends on rows ``t - receptive_field + 1 .. t`` only, so it runs online;
-  it trains on whole trials in parallel over time.
+  (:class:`~davincinet.tcn.CausalTCN`: a 1x1 input projection, residual blocks of two
+  dilated causal convolutions with ReLU, dilations 1, 2, 4, ..., a 1x1 output layer).
+  Its output at row t depends on rows ``t - receptive_field + 1 .. t`` only, so it
+  runs online; it trains on whole trials in parallel over time.
 - **Modalities**: ``kinematics`` (the input series, Euler angles as sine and cosine,
   and the tool-tip positions, each standardised on training rows), ``vision``
   (per-frame backbone features of the whole frame, standardised) and ``events``
@@ -19,17 +19,16 @@ selected on a validation user. As built here:
   simplex, chosen by a grid search (step ``weight_step``) maximising frame accuracy
   on the validation user (ties: the higher mean log-likelihood); equal weights
   without validation data.
+- **Memory**: a fit with the same hyperparameters on the same data is copied from
+  ``memory`` (:class:`~davincinet.base.FitMemory`) instead of trained again.
 """
 
 from __future__ import annotations
 
-import copy
 import itertools
-from collections import OrderedDict
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from sklearn.base import clone
 from sklearn.utils.validation import check_is_fitted
 from torch import nn
@@ -38,138 +37,12 @@ from dvbase.data import TrialSet
 from dvbase.data.trial import UNLABELED
 from dvbase.forecast import StateEstimator
 
+from .base import SHARED, TorchPredictor, add_input_noise, check_video, float64_copy, resolve_memory
 from .inputs import InputLayout, Standardizer, check_finite, expand_angles
+from .tcn import CausalTCN
 from .training import FitHistory, fit_module, limit_threads, seed_torch, shuffled_batches, split_seed
 
 MODALITIES = ("kinematics", "vision", "events")
-
-MEMO_SIZE = 32
-"""Fitted estimators kept in memory, keyed by hyperparameters and data fingerprints."""
-_FIT_MEMO: OrderedDict = OrderedDict()
-
-
-class CausalBlock(nn.Module):
-    """Two dilated causal convolutions with ReLU and dropout, plus a residual.
-
-    Input and output (B, C, T): each convolution's input is padded on the left only,
-    by ``(kernel_size - 1) * dilation`` steps, so step t sees steps <= t.
-
-    Parameters
-    ----------
-    channels : int
-        C, the input and output channels of both convolutions (so the residual adds).
-    kernel_size : int
-    dilation : int
-    dropout : float
-        Dropout after each ReLU while training.
-    """
-
-    def __init__(self, channels: int, kernel_size: int, dilation: int, dropout: float):
-        super().__init__()
-        self.pad = (kernel_size - 1) * dilation
-        self.conv1 = nn.Conv1d(channels, channels, kernel_size, dilation=dilation)
-        self.conv2 = nn.Conv1d(channels, channels, kernel_size, dilation=dilation)
-        self.drop = nn.Dropout(dropout)
-
-    def forward(self, x):  # (B, C, T): left padding only, so step t sees steps <= t
-        y = self.drop(torch.relu(self.conv1(nn.functional.pad(x, (self.pad, 0)))))
-        y = self.drop(torch.relu(self.conv2(nn.functional.pad(y, (self.pad, 0)))))
-        return x + y
-
-
-class CausalTCN(nn.Module):
-    """Per-frame class logits from a causal dilated TCN.
-
-    Parameters
-    ----------
-    n_in : int
-        Input features per frame.
-    n_out : int
-        Classes K.
-    hidden : int, default 32
-    levels : int, default 5
-        Residual blocks, dilations ``1, 2, ..., 2 ** (levels - 1)``.
-    kernel_size : int, default 3
-    dropout : float, default 0.1
-    """
-
-    def __init__(self, n_in: int, n_out: int, hidden: int = 32, levels: int = 5, kernel_size: int = 3,
-                 dropout: float = 0.1):
-        super().__init__()
-        self.inp = nn.Conv1d(n_in, hidden, 1)
-        self.blocks = nn.Sequential(*[CausalBlock(hidden, kernel_size, 2 ** i, dropout) for i in range(levels)])
-        self.out = nn.Conv1d(hidden, n_out, 1)
-        self.receptive_field = 1 + 2 * (kernel_size - 1) * (2 ** levels - 1)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Per-frame logits of a batch of sequences.
-
-        Parameters
-        ----------
-        x : Tensor, shape (B, T, n_in)
-
-        Returns
-        -------
-        Tensor, shape (B, T, K)
-            The logits at row t depend on rows ``t - receptive_field + 1 .. t`` only.
-        """
-        return self.out(self.blocks(self.inp(x.transpose(1, 2)))).transpose(1, 2)
-
-
-class TCNStream:
-    """A :class:`CausalTCN` run one row at a time (online inference).
-
-    Each convolution keeps the ``(kernel_size - 1) * dilation`` inputs before the
-    current one (zeros before the first row, as the batch form's left padding), so
-    a step costs one column of every layer; the logits equal the batch form's at
-    the same row.
-
-    Parameters
-    ----------
-    net : CausalTCN
-        In eval mode (dropout off).
-    """
-
-    def __init__(self, net: CausalTCN):
-        self.net = net
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget every kept input: the next :meth:`step` is row 0 (zeros before it)."""
-        from collections import deque
-
-        self.past = []
-        for block in self.net.blocks:
-            w = block.conv1.weight
-            z = torch.zeros(w.shape[0], dtype=w.dtype, device=w.device)
-            self.past.append([deque([z] * block.pad, maxlen=block.pad) for _ in range(2)])
-
-    @staticmethod
-    def _conv_step(conv: nn.Conv1d, past, x: torch.Tensor) -> torch.Tensor:
-        d = conv.dilation[0]
-        taps = torch.stack([past[i] for i in range(0, len(past), d)] + [x], dim=1)  # (C, k)
-        past.append(x)
-        return torch.einsum("ock,ck->o", conv.weight, taps) + conv.bias
-
-    def step(self, u: torch.Tensor) -> torch.Tensor:
-        """Logits of the newest row from its inputs, after the rows of earlier steps.
-
-        Parameters
-        ----------
-        u : Tensor, shape (n_in,)
-            The row's (scaled) inputs, in the dtype of the net.
-
-        Returns
-        -------
-        Tensor, shape (K,)
-        """
-        net = self.net
-        x = F.linear(u, net.inp.weight[:, :, 0], net.inp.bias)
-        for block, (p1, p2) in zip(net.blocks, self.past):
-            y = torch.relu(self._conv_step(block.conv1, p1, x))
-            y = torch.relu(self._conv_step(block.conv2, p2, y))
-            x = x + y
-        return F.linear(x, net.out.weight[:, :, 0], net.out.bias)
 
 
 def frame_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
@@ -252,7 +125,7 @@ def select_weights(probs: list, labels: np.ndarray, step: float = 0.1) -> np.nda
     return best
 
 
-class FusionKVE(StateEstimator):
+class FusionKVE(TorchPredictor, StateEstimator):
     """Causal per-frame state estimation fused over modalities (Fusion-KVE / KV / K).
 
     Parameters
@@ -260,7 +133,7 @@ class FusionKVE(StateEstimator):
     modalities : tuple of str, default ("kinematics", "vision", "events")
         Any of :data:`MODALITIES`; ``events`` is dropped when the data has none.
     hidden, levels, kernel_size, dropout :
-        Size of each :class:`CausalTCN`.
+        Size of each :class:`~davincinet.tcn.CausalTCN`.
     epochs, batch_size, lr, weight_decay, patience :
         Adam on whole training trials (``batch_size`` trials per step), early
         stopping on the validation user (see ``stop_on``).
@@ -287,18 +160,28 @@ class FusionKVE(StateEstimator):
         the lower cross-entropy) or the lowest validation cross-entropy.
     cache_dir : str, optional
         Feature cache (``$DVBENCH_CACHE`` or ``~/.cache/dvbench`` by default).
+    memory : None, "shared" or FitMemory, default "shared"
+        Where fits are remembered (:class:`~davincinet.base.FitMemory`): a fit whose
+        hyperparameters (all but ``memory`` and ``progress``) and training and
+        validation data are those of a remembered one is copied from it (training is
+        deterministic, so the result is the same). ``"shared"``: the process-wide
+        :data:`~davincinet.base.SHARED_MEMORY`, so the joint model, the state-only
+        model and the estimator method of one benchmark fold train the estimator
+        once; a FitMemory: that one (clones share it); None: every fit trains.
     random_state : int, default 0
     device : str, default "cpu"
     progress : bool, default False
     """
+
+    _float64_copies = ("_nets64",)  # float64 copies of nets_, rebuilt on demand
 
     def __init__(self, modalities=MODALITIES, hidden: int = 32, levels: int = 5, kernel_size: int = 3,
                  dropout: float = 0.1, epochs: int = 60, batch_size: int = 4, lr: float = 3e-3,
                  weight_decay: float = 1e-4, patience: int = 10, weight_step: float = 0.1,
                  backbone: str = "small-cnn", image_size: int | None = None, backbone_weights=None,
                  angles: str = "sincos", positions="relative", input_noise: float = 0.0,
-                 stop_on: str = "accuracy", cache_dir=None, random_state: int = 0, device: str = "cpu",
-                 progress: bool = False):
+                 stop_on: str = "accuracy", cache_dir=None, memory=SHARED, random_state: int = 0,
+                 device: str = "cpu", progress: bool = False):
         self.modalities = modalities
         self.hidden = hidden
         self.levels = levels
@@ -318,14 +201,10 @@ class FusionKVE(StateEstimator):
         self.input_noise = input_noise
         self.stop_on = stop_on
         self.cache_dir = cache_dir
+        self.memory = memory
         self.random_state = random_state
         self.device = device
         self.progress = progress
-
-    def __getstate__(self):
-        state = dict(self.__dict__)
-        state.pop("_nets64", None)  # float64 copies of nets_, rebuilt on demand
-        return state
 
     # ------------------------------------------------------------ inputs
     def _resolve_modalities(self, train: TrialSet) -> tuple:
@@ -341,33 +220,9 @@ class FusionKVE(StateEstimator):
             mods = tuple(m for m in mods if m != "events")  # Fusion-KV: the data has no events
         if not mods:
             raise ValueError(f"FusionKVE: dataset {train.name!r} has none of the modalities {self.modalities}")
-        if "vision" in mods and not train.has_video:
-            missing = [t.trial_id for t in train if t.video is None][:3]
-            raise ValueError(f"FusionKVE: the vision modality needs video; trials {missing} of "
-                             f"{train.name!r} have none (load them with video)")
+        if "vision" in mods:
+            check_video(train, "FusionKVE: the vision modality", "load them with video")
         return tuple(m for m in MODALITIES if m in mods)
-
-    @property
-    def feature_key_(self) -> str:
-        """Name of the vision modality's per-frame features in ``Trial.features``.
-
-        For example ``"small-cnn@64"`` (:func:`davincinet.vision.feature_key` of
-        ``backbone`` and ``image_size``). Defined before fitting, despite the trailing
-        underscore.
-        """
-        from .vision import feature_key
-
-        return feature_key(self.backbone, self.image_size)
-
-    def _with_vision(self, trials: TrialSet) -> TrialSet:
-        from .vision import frame_features
-
-        if all(self.feature_key_ in t.features for t in trials):
-            return trials
-        # a randomly initialised backbone is drawn from torch's global generator: seed it
-        seed_torch(split_seed(self.random_state, "backbone"))
-        return frame_features(trials, self.backbone, image_size=self.image_size, cache_dir=self.cache_dir,
-                              device=self.device, progress=self.progress, weights=self.backbone_weights)
 
     def _raw_inputs(self, trial, modality: str) -> np.ndarray:
         if modality == "kinematics":
@@ -377,7 +232,7 @@ class FusionKVE(StateEstimator):
             pos = trial.targets - trial.targets[:1] if self.positions == "relative" else trial.targets
             return np.concatenate([kin, pos], axis=1)
         if modality == "vision":
-            return np.asarray(trial.features[self.feature_key_], dtype=np.float64)
+            return np.asarray(trial.features[self._feature_key], dtype=np.float64)
         return trial.events.astype(np.float64)
 
     def _inputs(self, trial, modality: str) -> np.ndarray:
@@ -395,15 +250,16 @@ class FusionKVE(StateEstimator):
             videos = tuple(t.video.fingerprint() for t in ts) if "vision" in mods else ()
             return ts.fingerprint(), videos
 
-        params = sorted((k, repr(v)) for k, v in self.get_params(deep=False).items() if k != "progress")
+        params = sorted((k, repr(v)) for k, v in self.get_params(deep=False).items()
+                        if k not in ("progress", "memory"))
         return repr(params), data(train), data(valid)
 
     def fit(self, train: TrialSet, valid: TrialSet | None = None) -> "FusionKVE":
         """Train one TCN per modality, then select the fusion weights on ``valid``.
 
-        A fit with the same hyperparameters on the same data in this process (the
-        joint model, the state-only model and the estimator method of one fold all
-        fit the same estimator) is copied from memory instead: training is
+        A fit with the same hyperparameters on the same data as one in ``memory``
+        (the joint model, the state-only model and the estimator method of one fold
+        all fit the same estimator) is copied from it instead: training is
         deterministic, so the result is the same.
 
         Parameters
@@ -423,23 +279,25 @@ class FusionKVE(StateEstimator):
         if valid is not None:
             check_finite(valid, "FusionKVE")
         mods = self._resolve_modalities(train)
+        memory = resolve_memory(self.memory)
+        if memory is None:
+            self._fit(train, valid, mods)
+            return self
         key = self._memo_key(train, valid if valid is not None and len(valid) else None, mods)
-        if key in _FIT_MEMO:
-            _FIT_MEMO.move_to_end(key)
-            for name, value in copy.deepcopy(_FIT_MEMO[key]).items():
+        fitted = memory.get(key)
+        if fitted is not None:
+            for name, value in fitted.items():
                 setattr(self, name, value)
             self._nets64 = None
             return self
         self._fit(train, valid, mods)
-        _FIT_MEMO[key] = copy.deepcopy({name: getattr(self, name) for name in self._FITTED})
-        while len(_FIT_MEMO) > MEMO_SIZE:
-            _FIT_MEMO.popitem(last=False)
+        memory.put(key, {name: getattr(self, name) for name in self._FITTED})
         return self
 
     def _fit(self, train: TrialSet, valid: TrialSet | None, mods: tuple) -> None:
         if "vision" in mods:
-            train = self._with_vision(train)
-            valid = None if valid is None else self._with_vision(valid)
+            train = self._frame_features(train)
+            valid = None if valid is None else self._frame_features(valid)
         self.layout_ = InputLayout.of(train)
         self.modalities_ = mods
         self.state_names_ = tuple(train.state_names)
@@ -487,9 +345,7 @@ class FusionKVE(StateEstimator):
         def batches(rng):
             for idx in shuffled_batches(len(xs), bs, rng):
                 X, Y = self._pad(xs, ys, idx, self.device)
-                if noise > 0:
-                    X = X + torch.as_tensor(rng.normal(0.0, noise, X.shape), dtype=X.dtype, device=X.device)
-                yield X, Y
+                yield add_input_noise(X, noise, rng), Y
 
         def loss(batch):
             X, Y = batch
@@ -517,7 +373,7 @@ class FusionKVE(StateEstimator):
     def _inference_nets(self) -> dict:
         """float64 copies of the nets: results that do not depend on batch or length."""
         if getattr(self, "_nets64", None) is None:
-            self._nets64 = {m: copy.deepcopy(net).double().eval() for m, net in self.nets_.items()}
+            self._nets64 = {m: float64_copy(net) for m, net in self.nets_.items()}
         return self._nets64
 
     def _modality_probs(self, trial) -> list:
@@ -535,7 +391,7 @@ class FusionKVE(StateEstimator):
         check_finite(trials, "FusionKVE")
         if "events" in self.modalities_ and not trials.has_events:
             raise ValueError(f"FusionKVE was trained with events; dataset {trials.name!r} has none")
-        return self._with_vision(trials) if "vision" in self.modalities_ else trials
+        return self._frame_features(trials) if "vision" in self.modalities_ else trials
 
     def filter_trials(self, trials: TrialSet) -> list:
         """Fused beliefs of every row of every trial, a list of (T, K) arrays."""

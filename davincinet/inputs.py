@@ -2,8 +2,8 @@
 
 Everything here is fit on training users only (the scalers) and reads a trial's
 rows only up to what the caller hands it; prediction code hands it trials cut
-after each window's last observed row (:func:`causal_view`), so no future row can
-reach a model.
+after each window's last observed row (:meth:`dvbase.data.Windows.causal`), so no
+future row can reach a model.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dvbase.data import TrialSet, Windows
+from dvbase.data import TrialSet
 
 EULER_NAME = re.compile(r"^e[xyz]\d+$")
 """Kinematic names of Euler angles (the JIGSAWS loader's ``rotation="euler"``)."""
@@ -188,22 +188,6 @@ def check_finite(trials: TrialSet, what: str) -> None:
 
 
 # ---------------------------------------------------------------------- windows
-def causal_view(windows: Windows) -> Windows:
-    """The same windows over trials cut after the last row any window observes.
-
-    Each trial is replaced by ``windows.past(i)`` for its window ``i`` with the
-    largest ``t``; the returned windows have ``horizon = 0``. Whatever is computed
-    from them (features, beliefs) cannot depend on a later row.
-    """
-    cut, ti_new = [], np.empty(len(windows), dtype=np.int64)
-    for j, k in enumerate(np.unique(windows.trial_index)):
-        sel = np.flatnonzero(windows.trial_index == k)
-        cut.append(windows.past(int(sel[np.argmax(windows.t[sel])])))
-        ti_new[sel] = j
-    ts = TrialSet(cut, windows.trials.name, windows.trials.state_names)
-    return Windows(ts, windows.t_obs, 0, ti_new, windows.t.copy())
-
-
 def trial_offsets(trials: TrialSet) -> np.ndarray:
     """First row of each trial in the concatenation of all trials' rows, shape (n_trials,)."""
     lengths = np.array([len(t) for t in trials], dtype=np.int64)

@@ -10,7 +10,7 @@ decoder is the ablation axis of the paper's Tables II and III; see
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import torch
 import torch.nn.functional as F
@@ -22,10 +22,19 @@ from .encoders import InputAttentionEncoder, KeypointCNN, RoIEncoder, SceneEncod
 ENCODERS = ("scene", "roi", "kin")
 """Encoder names in the order their hidden states are stacked into Q."""
 
+_CASTS = {"int": int, "float": float, "bool": bool}  # by a field's annotation (a string here)
+
 
 @dataclass(frozen=True)
 class ModelConfig:
     """Sizes and wiring of a :class:`DaVinciNet`.
+
+    The one place where the model's hyperparameters are written down:
+    :class:`~davincinet.predictors.DaVinciNetPredictor` takes its parameters of the
+    same names (``kin_hidden``, ``dropout``, ...) with these defaults and passes them
+    on field by field. The ``int``, ``float`` and ``bool`` fields are coerced to
+    their type, and ``roi_channels`` to a tuple of int (hyperparameters read from a
+    TOML file arrive as lists).
 
     Attributes
     ----------
@@ -65,9 +74,12 @@ class ModelConfig:
         the log of the last observed belief (the state counterpart of predicting
         positions as offsets from the last one): persistence is what an untrained
         decoder predicts, and training learns the departures from it.
-    trajectory_increments : bool
-        The trajectory decoder outputs each step's change of position, added to the
-        previous forecast (else the offset from the last observed position directly).
+    trajectory_cumulative : bool
+        The trajectory decoder outputs each step's change of its series, added to the
+        previous value (the last observed one, then the previous forecast), so its
+        forecasts are running sums (the predictor's ``trajectory_series="offsets"``);
+        False: it outputs each value of its series as it is (``"increments"``, which
+        the predictor sums into positions itself).
     """
 
     n_kin: int
@@ -92,9 +104,14 @@ class ModelConfig:
     vision_dropout: float = 0.0
     dropout: float = 0.0
     state_residual: bool = True
-    trajectory_increments: bool = True
+    trajectory_cumulative: bool = True
 
     def __post_init__(self):
+        for f in fields(self):
+            cast = _CASTS.get(f.type)
+            if cast is not None:
+                object.__setattr__(self, f.name, cast(getattr(self, f.name)))
+        object.__setattr__(self, "roi_channels", tuple(int(c) for c in self.roi_channels))
         for name in ("trajectory_inputs", "state_inputs"):
             v = getattr(self, name)
             if v is None:
@@ -128,9 +145,13 @@ class ModelConfig:
         """The config :meth:`to_dict` wrote.
 
         The tuple fields come back as tuples (a checkpoint stores them as lists), so
-        that the config compares and hashes like the original.
+        that the config compares and hashes like the original. The field
+        ``trajectory_cumulative`` was called ``trajectory_increments`` before; a dict
+        with that name reads the same.
         """
         d = dict(d)
+        if "trajectory_increments" in d:
+            d["trajectory_cumulative"] = d.pop("trajectory_increments")
         for k in ("trajectory_inputs", "state_inputs", "roi_channels"):
             if d.get(k) is not None:
                 d[k] = tuple(d[k])
@@ -171,7 +192,7 @@ class DaVinciNet(nn.Module):
             out = 2 * c.n_targets if c.probabilistic else c.n_targets
             self.trajectory = AttentionDecoder(q, c.n_targets, out, c.decoder_hidden,
                                                feedback="mean" if c.probabilistic else "identity",
-                                               increments=c.trajectory_increments)
+                                               cumulative=c.trajectory_cumulative)
         if c.state_inputs is not None:
             q = sum(sizes[e] for e in c.state_inputs)
             self.state = AttentionDecoder(q, c.n_states, c.n_states, c.decoder_hidden, feedback="softmax")

@@ -29,9 +29,10 @@ import numpy as np
 import torch
 from sklearn.utils.validation import check_is_fitted
 
-from .fusion import FusionKVE, TCNStream
+from .fusion import FusionKVE
 from .inputs import expand_angles
 from .predictors import DaVinciNetPredictor
+from .tcn import TCNStream
 from .training import LOGVAR_RANGE, seed_torch, split_seed
 
 DTYPES = {"float64": torch.float64, "float32": torch.float32}

@@ -23,28 +23,32 @@ Vision inputs are computed inside ``fit`` and ``predict`` through
 :mod:`davincinet.vision` (cached on disk, so repeated calls are cheap): per-frame
 backbone features (``scene_input="features"``) or resized frames for a backbone
 trained end to end (``"frames"``), and RoI crops around each tracked end-effector.
-Prediction reads only trials cut after each window's last observed row
-(:func:`~davincinet.inputs.causal_view`), and runs in float64 so that a forecast does
-not depend on which other windows share its batch.
+Prediction reads only trials cut after each window's last observed row (the
+:meth:`~dvbase.data.Windows.causal` view that :class:`~dvbase.forecast.Predictor`
+hands the family's ``_predict_trajectory`` / ``_predict_states``), and runs in float64
+so that a forecast does not depend on which other windows share its batch.
+
+The model's sizes and wiring options are the fields of
+:class:`~davincinet.model.ModelConfig`: the predictor's parameters of the same names
+take their defaults from it, and ``fit`` passes them on through
+:func:`dataclasses.fields`, so each is written down once.
 """
 
 from __future__ import annotations
 
-import copy
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
 from sklearn.base import clone
-from sklearn.utils.validation import check_is_fitted
 
 from dvbase.data import TrialSet, make_windows
-from dvbase.forecast import (STATE, TRAJECTORY, JointPredictor, StateForecast, TrajectoryForecast,
-                             check_horizon)
+from dvbase.forecast import STATE, TRAJECTORY, JointPredictor, StateForecast, TrajectoryForecast
 
+from .base import SHARED, TorchPredictor, add_input_noise, check_video, float64_copy
 from .fusion import FusionKVE
-from .inputs import (InputLayout, RowTable, Standardizer, causal_view, check_finite, concat_rows,
-                     displacement_scale, expand_angles, step_scale, trial_offsets)
+from .inputs import (InputLayout, RowTable, Standardizer, check_finite, concat_rows, displacement_scale,
+                     expand_angles, step_scale, trial_offsets)
 from .encoders import KeypointCNN
 from .model import DaVinciNet, ModelConfig
 from .training import (LOGVAR_RANGE, chunked_batches, fit_module, limit_threads, seed_torch, split_seed,
@@ -94,10 +98,19 @@ VARIANTS = {
 }
 SCENE_INPUTS = ("features", "frames", "keypoints")
 KEYPOINTS_IMAGE_SIZE = 64
+_MC = ModelConfig  # the model's fields: the defaults of the parameters of the same names
 
 
-class DaVinciNetPredictor(JointPredictor):
+class DaVinciNetPredictor(TorchPredictor, JointPredictor):
     """daVinciNet (Qin et al., IROS 2020), one ablation variant.
+
+    ``predict_trajectory`` and ``predict_states`` (:class:`~dvbase.forecast.Predictor`)
+    read windows with ``t_obs`` >= this predictor's (the model reads the last
+    ``t_obs`` rows) and forecast up to the training ``horizon``: ``mean`` (N, H, r) in
+    mm and, with ``probabilistic``, a diagonal ``cov`` (N, H, r, r); ``probs``
+    (N, H, K), the softmax of the model's state logits. Besides the protocol's
+    checks they raise a ValueError for a longer horizon, shorter windows or data
+    whose layout differs from the training data's.
 
     Parameters
     ----------
@@ -108,7 +121,11 @@ class DaVinciNetPredictor(JointPredictor):
     horizon : int, default 20
         Steps trained; forecasts up to this many steps.
     kin_hidden, scene_hidden, roi_hidden, decoder_hidden : int
-        n_kin = 32, n_scene = 32, n_RoI = 32 (per instrument), n' = 96.
+        n_kin = 32, n_scene = 32, n_RoI = 32 (per instrument), n' = 96. These and
+        ``scene_dim``, ``roi_features``, ``roi_size``, ``roi_channels``,
+        ``probabilistic``, ``dropout``, ``vision_dropout`` and ``state_residual`` are
+        the :class:`~davincinet.model.ModelConfig` fields of the same names, with
+        its defaults.
     scene_dim : int, default 1024
         m: frame features are projected to this size.
     roi_features, roi_size : int
@@ -148,9 +165,11 @@ class DaVinciNetPredictor(JointPredictor):
     trajectory_series : {"offsets", "increments"}, default "offsets"
         The trajectory decoder's target series: the positions relative to the last
         observed one divided by ``pos_scale_``, each decoder output being added to
-        the previous forecast; or each step's change of position divided by its
-        training RMS (``inc_scale_``), the decoder forecasting the next changes
-        (summed into positions). Either way the loss is on the positions.
+        the previous forecast (a ``trajectory_cumulative`` decoder,
+        :class:`~davincinet.model.ModelConfig`); or each step's change of position
+        divided by its training RMS (``inc_scale_``), the decoder forecasting the
+        next changes as they are (summed into positions here). Either way the loss
+        is on the positions.
     angles : {"sincos", "raw", "drop"}, default "sincos"
         Euler angles as sine and cosine (they wrap at +-pi), as they are, or left out
         (they are in each setup's camera frame, so they may not carry over to a new user).
@@ -165,14 +184,18 @@ class DaVinciNetPredictor(JointPredictor):
     estimator : FusionKVE, optional
         The state estimator's hyperparameters (cloned in ``fit``, where it takes this
         predictor's ``random_state``, ``device``, ``backbone``, ``image_size``,
-        ``backbone_weights``, ``angles`` and ``cache_dir``); by default a FusionKVE
-        with the variant's modalities.
+        ``backbone_weights``, ``angles``, ``cache_dir`` and ``memory``); by default a
+        FusionKVE with the variant's modalities.
     estimator_crossfit : int, default 2
         Groups of training users for the out-of-fold beliefs the state decoder
         trains on (0 or 1: in-sample beliefs).
     predict_batch_size : int, default 512
     cache_dir : str, optional
         Vision feature cache.
+    memory : None, "shared" or FitMemory, default "shared"
+        The estimator's fit memory (see :class:`~davincinet.fusion.FusionKVE`):
+        ``"shared"``, the process-wide one, so that the variants of one fold fit
+        their common estimator once; None: the estimator always trains.
     random_state : int, default 0
     device : str, default "cpu"
         ``"cuda"`` trains on the GPU; prediction runs there too, in float64.
@@ -180,19 +203,24 @@ class DaVinciNetPredictor(JointPredictor):
         tqdm bars over epochs (and feature extraction).
     """
 
-    def __init__(self, variant: str = "full", t_obs: int = 20, horizon: int = 20, kin_hidden: int = 32,
-                 scene_hidden: int = 32, roi_hidden: int = 32, decoder_hidden: int = 96, scene_dim: int = 1024,
-                 roi_features: int = 100, roi_size: int = 32, roi_channels: tuple = (16, 32),
+    _float64_copies = ("_model64",)  # a float64 copy of model_, rebuilt on demand
+
+    def __init__(self, variant: str = "full", t_obs: int = 20, horizon: int = 20,
+                 kin_hidden: int = _MC.kin_hidden, scene_hidden: int = _MC.scene_hidden,
+                 roi_hidden: int = _MC.roi_hidden, decoder_hidden: int = _MC.decoder_hidden,
+                 scene_dim: int = _MC.scene_dim, roi_features: int = _MC.roi_features,
+                 roi_size: int = _MC.roi_size, roi_channels: tuple = _MC.roi_channels,
                  backbone: str = "small-cnn",
                  image_size: int | None = None, backbone_weights=None, scene_input: str = "features",
-                 probabilistic: bool = False, dropout: float = 0.0, vision_dropout: float = 0.0,
+                 probabilistic: bool = _MC.probabilistic, dropout: float = _MC.dropout,
+                 vision_dropout: float = _MC.vision_dropout,
                  input_noise: float = 0.0, state_weight: float = 1.0, step_weighting: str = "balanced",
-                 state_residual: bool = True, trajectory_series: str = "offsets",
+                 state_residual: bool = _MC.state_residual, trajectory_series: str = "offsets",
                  angles: str = "sincos",
                  epochs: int = 30, batch_size: int = 64, lr: float = 1e-3, weight_decay: float = 0.0,
                  patience: int = 5, train_stride: int = 1, valid_stride: int = 2, batch_chunk: int = 1,
                  estimator=None,
-                 estimator_crossfit: int = 2, predict_batch_size: int = 512, cache_dir=None,
+                 estimator_crossfit: int = 2, predict_batch_size: int = 512, cache_dir=None, memory=SHARED,
                  random_state: int = 0, device: str = "cpu", progress: bool = True):
         self.variant = variant
         self.t_obs = t_obs
@@ -230,14 +258,10 @@ class DaVinciNetPredictor(JointPredictor):
         self.estimator_crossfit = estimator_crossfit
         self.predict_batch_size = predict_batch_size
         self.cache_dir = cache_dir
+        self.memory = memory
         self.random_state = random_state
         self.device = device
         self.progress = progress
-
-    def __getstate__(self):
-        state = dict(self.__dict__)
-        state.pop("_model64", None)  # a float64 copy of model_, rebuilt on demand
-        return state
 
     # ------------------------------------------------------------ wiring
     def _variant(self) -> Variant:
@@ -274,9 +298,9 @@ class DaVinciNetPredictor(JointPredictor):
         return FusionKVE(modalities=v.estimator, **self._shared_estimator_params())
 
     def _shared_estimator_params(self) -> dict:
-        """What the estimator takes from this predictor: the frame backbone and the inputs' coding."""
+        """What the estimator takes from this predictor: the frame backbone, the inputs' coding, the caches."""
         return {"backbone": self.backbone, "image_size": self.image_size, "backbone_weights": self.backbone_weights,
-                "angles": self.angles, "cache_dir": self.cache_dir}
+                "angles": self.angles, "cache_dir": self.cache_dir, "memory": self.memory}
 
     def _check_params(self):
         if self.scene_input not in SCENE_INPUTS:
@@ -296,11 +320,10 @@ class DaVinciNetPredictor(JointPredictor):
     # ------------------------------------------------------------ vision inputs
     @property
     def _scene_key(self) -> str:
-        from .vision import feature_key
         from .vision.backbones import DEFAULT_IMAGE_SIZE
 
         if self.scene_input == "features":
-            return feature_key(self.backbone, self.image_size)
+            return self._feature_key
         if self.scene_input == "keypoints":
             return f"frames@{self.image_size or KEYPOINTS_IMAGE_SIZE}"
         size = self.image_size or DEFAULT_IMAGE_SIZE[self.backbone]
@@ -314,13 +337,10 @@ class DaVinciNetPredictor(JointPredictor):
         """The trials with the scene and RoI inputs this variant reads (cached)."""
         enc = self._variant().encoders
         if "scene" in enc and not all(self._scene_key in t.features for t in trials):
-            from .vision import frame_features, frame_stack
+            from .vision import frame_stack
 
             if self.scene_input == "features":
-                seed_torch(split_seed(self.random_state, "backbone"))  # a random backbone is seeded
-                trials = frame_features(trials, self.backbone, image_size=self.image_size,
-                                        cache_dir=self.cache_dir, device=self.device, progress=self.progress,
-                                        weights=self.backbone_weights)
+                trials = self._frame_features(trials)
             else:
                 trials = frame_stack(trials, image_size=int(self._scene_key.split("@")[1]),
                                      cache_dir=self.cache_dir, progress=self.progress)
@@ -331,10 +351,8 @@ class DaVinciNetPredictor(JointPredictor):
         return trials
 
     def _check_video(self, trials: TrialSet, what: str):
-        if self.needs_video and not trials.has_video:
-            missing = [t.trial_id for t in trials if t.video is None][:3]
-            raise ValueError(f"daVinciNet variant {self.variant!r} needs video; trials {missing} of "
-                             f"{trials.name!r} have none ({what})")
+        if self.needs_video:
+            check_video(trials, f"daVinciNet variant {self.variant!r}", what)
 
     # ------------------------------------------------------------ row tables
     def _row_arrays(self, trials: TrialSet, beliefs: list | None) -> dict:
@@ -509,9 +527,7 @@ class DaVinciNetPredictor(JointPredictor):
         def batches(rng):
             for idx in chunked_batches(len(train_tab), bs, int(self.batch_chunk), rng):
                 b = self._batch(train_tab, idx, H, f32, targets=True)
-                if noise > 0:
-                    b["kin"] = b["kin"] + torch.as_tensor(rng.normal(0.0, noise, tuple(b["kin"].shape)),
-                                                          dtype=f32, device=b["kin"].device)
+                b["kin"] = add_input_noise(b["kin"], noise, rng)
                 yield b
 
         def loss_fn(batch):
@@ -548,40 +564,32 @@ class DaVinciNetPredictor(JointPredictor):
             if self.scene_input == "frames":
                 scene_backbone = self.backbone
         n_kin = expand_angles(train[0].kinematics[:1], train.kinematic_names, self.angles).shape[1]
+        # every field that is also a parameter of this predictor comes from it (ModelConfig
+        # coerces the types); the others from the data and the variant
+        params = self.get_params(deep=False)
+        given = {f.name: params[f.name] for f in fields(ModelConfig) if f.name in params}
         return ModelConfig(
             n_kin=n_kin, n_targets=len(train.target_names), n_states=len(train.state_names),
-            t_obs=int(self.t_obs), trajectory_inputs=v.trajectory, state_inputs=v.state,
-            state_history=v.history, kin_hidden=int(self.kin_hidden), scene_in=scene_in,
-            scene_dim=int(self.scene_dim), scene_hidden=int(self.scene_hidden), scene_backbone=scene_backbone,
-            roi_size=int(self.roi_size), roi_features=int(self.roi_features), roi_hidden=int(self.roi_hidden),
-            roi_channels=tuple(int(c) for c in self.roi_channels),
-            decoder_hidden=int(self.decoder_hidden), probabilistic=bool(self.probabilistic),
-            vision_dropout=float(self.vision_dropout), dropout=float(self.dropout),
-            state_residual=bool(self.state_residual),
-            trajectory_increments=self.trajectory_series == "offsets")
+            trajectory_inputs=v.trajectory, state_inputs=v.state, state_history=v.history,
+            scene_in=scene_in, scene_backbone=scene_backbone,
+            trajectory_cumulative=self.trajectory_series == "offsets", **given)
 
     # ------------------------------------------------------------ predict
     def _inference_model(self) -> DaVinciNet:
         """A float64 copy of the trained model, on ``device``."""
         if getattr(self, "_model64", None) is None:
-            self._model64 = copy.deepcopy(self.model_).double().to(self.device).eval()
+            self._model64 = float64_copy(self.model_, self.device)
         return self._model64
 
-    def _forecast(self, windows, horizon: int, task: str) -> dict:
-        check_is_fitted(self)
-        h = check_horizon(horizon)
+    def _forecast(self, cv, h: int, task: str) -> dict:
+        """Decoder outputs of the causal windows ``cv`` (checked by the base class), ``h`` steps."""
         if h > int(self.horizon):
             raise ValueError(f"this daVinciNet was trained for horizon {self.horizon}; asked for {h} steps")
-        if windows.t_obs < int(self.t_obs):
+        if cv.t_obs < int(self.t_obs):
             raise ValueError(f"this daVinciNet observes t_obs = {self.t_obs} steps; the windows have "
-                             f"only {windows.t_obs}")
-        if task not in self.tasks:
-            raise TypeError(f"daVinciNet variant {self.variant!r} does not forecast {task}")
-        self.layout_.check(windows.trials, "DaVinciNetPredictor")
-        if len(windows) == 0:
-            return {}
-        cv = causal_view(windows)  # from here on, no row after a window's last observed one exists
-        trials = cv.trials
+                             f"only {cv.t_obs}")
+        trials = cv.trials  # cut after the windows' last observed rows: no later row exists
+        self.layout_.check(trials, "DaVinciNetPredictor")
         check_finite(trials, "DaVinciNetPredictor")
         self._check_video(trials, "prediction")
         trials = self._with_vision(trials)
@@ -601,35 +609,9 @@ class DaVinciNetPredictor(JointPredictor):
                         parts[k].append(out[k].cpu().numpy())
         return {k: np.concatenate(v) for k, v in parts.items() if v}
 
-    def predict_trajectory(self, windows, horizon) -> TrajectoryForecast:
-        """Forecast end-effector positions (mm), ``mean`` (N, H, r), ``cov`` with the probabilistic head.
-
-        Parameters
-        ----------
-        windows : dvbase.data.Windows
-            N observation windows with ``t_obs`` >= this predictor's (the model reads
-            the last ``t_obs`` rows); only rows up to each window's last observed one
-            are read.
-        horizon : int
-            H, at most the training ``horizon``.
-
-        Returns
-        -------
-        TrajectoryForecast
-            ``mean`` (N, H, r) and, with ``probabilistic``, a diagonal ``cov`` (N, H, r, r).
-
-        Raises
-        ------
-        TypeError
-            The variant has no trajectory decoder.
-        ValueError
-            ``horizon`` or ``windows.t_obs`` out of range, or the windows' layout
-            differs from the training data's.
-        """
+    def _predict_trajectory(self, windows, horizon: int) -> TrajectoryForecast:
         out = self._forecast(windows, horizon, TRAJECTORY)
-        h, r = check_horizon(horizon), len(self.target_names_)
-        if not out:
-            return TrajectoryForecast(np.zeros((0, h, r)), None, self.target_names_)
+        r = len(self.target_names_)
         raw, last = out["trajectory"], out["last"]
         mean = last[:, None, :] + self._offsets(raw[..., :r]) * self.pos_scale_
         cov = None
@@ -638,35 +620,7 @@ class DaVinciNetPredictor(JointPredictor):
             cov = var[..., :, None] * np.eye(r)
         return TrajectoryForecast(mean, cov, self.target_names_)
 
-    def predict_states(self, windows, horizon) -> StateForecast:
-        """Forecast state distributions, ``probs`` (N, H, K).
-
-        Parameters
-        ----------
-        windows : dvbase.data.Windows
-            N observation windows with ``t_obs`` >= this predictor's; only rows up to
-            each window's last observed one are read.
-        horizon : int
-            H, at most the training ``horizon``.
-
-        Returns
-        -------
-        StateForecast
-            ``probs`` (N, H, K): the softmax of the model's state logits
-            (:meth:`~davincinet.model.DaVinciNet.forward`).
-
-        Raises
-        ------
-        TypeError
-            The variant has no state decoder.
-        ValueError
-            ``horizon`` or ``windows.t_obs`` out of range, or the windows' layout
-            differs from the training data's.
-        """
-        out = self._forecast(windows, horizon, STATE)
-        h, K = check_horizon(horizon), len(self.state_names_)
-        if not out:
-            return StateForecast(np.zeros((0, h, K)), self.state_names_)
-        logits = out["state"]
+    def _predict_states(self, windows, horizon: int) -> StateForecast:
+        logits = self._forecast(windows, horizon, STATE)["state"]
         p = np.exp(logits - logits.max(axis=2, keepdims=True))
         return StateForecast(p / p.sum(axis=2, keepdims=True), self.state_names_)

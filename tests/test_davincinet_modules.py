@@ -6,8 +6,9 @@ import torch
 
 from davincinet.decoders import AttentionDecoder
 from davincinet.encoders import InputAttentionEncoder, KeypointCNN, RoIEncoder, SceneEncoder
-from davincinet.fusion import CausalTCN, TCNStream, select_weights, simplex_grid
+from davincinet.fusion import select_weights, simplex_grid
 from davincinet.model import DaVinciNet, ModelConfig
+from davincinet.tcn import CausalTCN, TCNStream
 from davincinet.training import state_loss, trajectory_loss
 
 
@@ -69,7 +70,7 @@ def attention_decoder_numpy(dec, Q, y, horizon, bias=None):
     for _ in range(horizon):
         c = context(d, s)
         out = Wo @ np.concatenate([d, c]) + bo + (0.0 if bias is None else bias)
-        if dec.increments:  # the change from the previous value
+        if dec.cumulative:  # the change from the previous value
             out = np.concatenate([prev + out[:dec.y_dim], out[dec.y_dim:]])
         outs.append(out)
         prev = {"identity": out, "softmax": _softmax(out), "mean": out[:dec.y_dim]}[dec.feedback]
@@ -98,12 +99,12 @@ def test_input_attention_rejects_other_window_length():
         enc(torch.randn(2, 8, 5))
 
 
-@pytest.mark.parametrize("q_dim,feedback,out_dim,increments", [
+@pytest.mark.parametrize("q_dim,feedback,out_dim,cumulative", [
     (4, "identity", 3, False), (4, "identity", 3, True), (4, "softmax", 3, False), (0, "softmax", 3, False),
     (4, "mean", 6, False), (4, "mean", 6, True)])
-def test_decoder_matches_numpy_form(q_dim, feedback, out_dim, increments):
+def test_decoder_matches_numpy_form(q_dim, feedback, out_dim, cumulative):
     torch.manual_seed(1)
-    dec = AttentionDecoder(q_dim, 3, out_dim, hidden=5, feedback=feedback, increments=increments).double()
+    dec = AttentionDecoder(q_dim, 3, out_dim, hidden=5, feedback=feedback, cumulative=cumulative).double()
     Q = torch.randn(2, 6, q_dim, dtype=torch.float64) if q_dim else None
     y = torch.randn(2, 6, 3, dtype=torch.float64)
     out = dec(Q, y, 4)
@@ -163,6 +164,12 @@ def test_model_wiring_and_config_errors():
     assert out["trajectory"].shape == (2, 3, 6) and out["state"].shape == (2, 3, 3)
     assert set(m(batch, 3, decoders=("state",))) == {"state"}
     assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+    # a checkpoint written before the rename of trajectory_increments reads the same
+    old = {("trajectory_increments" if k == "trajectory_cumulative" else k): v for k, v in cfg.to_dict().items()}
+    assert ModelConfig.from_dict(old) == cfg
+    # hyperparameters from a TOML file (floats as ints, lists for tuples) are coerced
+    toml = ModelConfig(4, 6, 3, 5, trajectory_inputs=["kin"], state_inputs=None, dropout=0, roi_channels=[8, 16])
+    assert toml.dropout == 0.0 and type(toml.dropout) is float and toml.roi_channels == (8, 16)
     with pytest.raises(ValueError, match="unknown encoder"):
         ModelConfig(4, 6, 3, 5, trajectory_inputs=("lidar",))
     with pytest.raises(ValueError, match="needs the estimator history"):

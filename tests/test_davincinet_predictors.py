@@ -1,10 +1,14 @@
 """daVinciNet predictors and Fusion-KVE: the protocol, learning, errors, registration."""
 
+import atexit
+import shutil
+import tempfile
+
 import numpy as np
 import pytest
 from sklearn.base import clone
 
-from dvbase.checks import check_predictor, default_check_data
+from dvbase.checks import default_check_data, parametrize_with_checks
 from dvbase.data import make_windows
 from dvbase.data.synthetic import make_synthetic
 from dvbase.metrics import trajectory_scores
@@ -15,11 +19,13 @@ from davincinet.predictors import VARIANTS, DaVinciNetPredictor
 TINY = dict(kin_hidden=8, scene_hidden=8, roi_hidden=8, decoder_hidden=12, scene_dim=16, roi_features=8,
             epochs=1, batch_size=32, t_obs=10, horizon=5, train_stride=3, valid_stride=3, progress=False)
 TINY_EST = dict(epochs=2, hidden=8, levels=2)
+CACHE = tempfile.mkdtemp(prefix="dvcache-")  # the conformance predictors are made at collection
+atexit.register(shutil.rmtree, CACHE, True)
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return str(tmp_path_factory.mktemp("dvcache"))
+def cache():
+    return CACHE
 
 
 @pytest.fixture(scope="module")
@@ -35,17 +41,23 @@ def tiny(variant, cache, **kw):
     return DaVinciNetPredictor(variant=variant, estimator=est, cache_dir=cache, **{**TINY, **kw})
 
 
+@parametrize_with_checks({v: tiny(v, CACHE) for v in VARIANTS}, horizon=5, t_obs=10)
+def test_every_variant_conforms(check, check_data):
+    check(check_data)
+
+
 @pytest.mark.parametrize("variant", list(VARIANTS))
-def test_every_variant_conforms(variant, cache, check_data):
-    pred = tiny(variant, cache)
-    passed = check_predictor(pred, check_data, horizon=5, t_obs=10)
-    assert {"no look-ahead", "determinism", "batch independence"} <= set(passed)
-    assert pred.tasks == VARIANTS[variant].tasks
+def test_variant_tasks(variant):
+    assert tiny(variant, CACHE).tasks == VARIANTS[variant].tasks
 
 
-def test_fusion_kve_conforms_and_drops_missing_events(cache, check_data):
+@parametrize_with_checks({"fusion-kve": FusionKVE(cache_dir=CACHE, **TINY_EST)}, horizon=5, t_obs=10)
+def test_fusion_kve_conforms(check, check_data):
+    check(check_data)
+
+
+def test_fusion_kve_drops_missing_events(cache, check_data):
     est = FusionKVE(cache_dir=cache, **TINY_EST)
-    assert "no look-ahead" in check_predictor(est, check_data, horizon=5, t_obs=10)
     no_events = check_data.map(lambda t: t.replace(events=None, event_names=None))
     users = no_events.users()
     fitted = clone(est).fit(no_events.select(users=users[:2]), no_events.select(users=users[2]))
@@ -113,7 +125,7 @@ def test_bad_input_gets_clear_errors(cache, check_data):
         tiny("kin", cache).fit(nan)
     with pytest.raises(ValueError, match="row 3"):  # the validation user is checked as well
         tiny("kin", cache).fit(train, nan)
-    with pytest.raises(TypeError, match="does not forecast trajectory"):
+    with pytest.raises(TypeError, match="does not do 'trajectory'"):
         tiny("state-est", cache).fit(train).predict_trajectory(w10, 5)
 
 
@@ -144,16 +156,36 @@ def test_methods_are_registered():
 
 
 def test_fusion_fits_are_remembered(cache, check_data):
-    from davincinet import fusion
+    import copy
+    import pickle
+
+    from davincinet.base import SHARED_MEMORY, FitMemory
 
     users = check_data.users()
     train, valid = check_data.select(users=users[:1]), check_data.select(users=users[1])
-    a = FusionKVE(modalities=("kinematics", "events"), random_state=7, **TINY_EST).fit(train, valid)
-    n = len(fusion._FIT_MEMO)
-    b = FusionKVE(modalities=("kinematics", "events"), random_state=7, progress=True, **TINY_EST).fit(train, valid)
-    assert len(fusion._FIT_MEMO) == n  # the second fit was a copy
+    mem = FitMemory()
+    mods = ("kinematics", "events")
+    a = FusionKVE(modalities=mods, random_state=7, memory=mem, **TINY_EST).fit(train, valid)
+    assert len(mem) == 1
+    b = FusionKVE(modalities=mods, random_state=7, progress=True, memory=mem, **TINY_EST).fit(train, valid)
+    assert len(mem) == 1  # the second fit was a copy
     w = make_windows(check_data.select(users=users[2]), t_obs=10, horizon=0)
     np.testing.assert_array_equal(a.estimate(w), b.estimate(w))
     assert b.nets_["kinematics"] is not a.nets_["kinematics"]
-    c = FusionKVE(modalities=("kinematics", "events"), random_state=8, **TINY_EST).fit(train, valid)
-    assert len(fusion._FIT_MEMO) == n + 1 and not np.array_equal(a.estimate(w), c.estimate(w))
+    c = FusionKVE(modalities=mods, random_state=8, memory=mem, **TINY_EST).fit(train, valid)
+    assert len(mem) == 2 and not np.array_equal(a.estimate(w), c.estimate(w))
+    # a memory is a handle: clones and copies share it; pickled, it comes back empty
+    assert clone(a).memory is mem and copy.deepcopy(mem) is mem
+    assert len(pickle.loads(pickle.dumps(mem))) == 0 and pickle.loads(pickle.dumps(SHARED_MEMORY)) is SHARED_MEMORY
+    # without a memory every fit trains, to the same numbers
+    d = FusionKVE(modalities=mods, random_state=7, memory=None, **TINY_EST).fit(train, valid)
+    np.testing.assert_array_equal(a.estimate(w), d.estimate(w))
+    assert len(mem) == 2
+    # "shared" (the default) is the process-wide memory, which daVinciNet passes to its estimator
+    n = len(SHARED_MEMORY)
+    FusionKVE(modalities=mods, random_state=9, **TINY_EST).fit(train, valid)
+    assert len(SHARED_MEMORY) == min(n + 1, SHARED_MEMORY.maxsize)
+    pred = tiny("kin", cache, memory=mem, estimator_crossfit=0).fit(train, valid)
+    assert pred.estimator_.memory is mem and len(mem) == 3
+    with pytest.raises(ValueError, match="memory must be"):
+        FusionKVE(memory="disk", **TINY_EST).fit(train, valid)

@@ -1,0 +1,245 @@
+"""What the torch predictors share: vision inputs, float64 inference, training noise, a fit memory.
+
+:class:`TorchPredictor` is the mixin of :class:`~davincinet.predictors.DaVinciNetPredictor`
+and :class:`~davincinet.fusion.FusionKVE`. It holds what both do the same way:
+
+- the frame backbone's per-frame features (:meth:`TorchPredictor._frame_features`,
+  under the key :attr:`TorchPredictor._feature_key`), computed through
+  :func:`davincinet.vision.frame_features` with a seeded backbone, and the check
+  that trials have the video they need (:func:`check_video`);
+- float64 copies of the trained modules for inference (:func:`float64_copy`), which
+  are rebuilt on demand and so left out of a pickle (``__getstate__``);
+- Gaussian input noise while training (:func:`add_input_noise`).
+
+:class:`FitMemory` is what their ``memory=`` parameter takes, in the role of
+scikit-learn's ``Pipeline(memory=...)``: a Fusion-KVE fit with the same
+hyperparameters on the same data is copied from it instead of trained again.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections import OrderedDict
+
+import numpy as np
+import torch
+
+from dvbase.data import TrialSet
+
+from .training import seed_torch, split_seed
+
+MEMO_SIZE = 32
+"""Fits a :class:`FitMemory` keeps by default."""
+
+SHARED = "shared"
+"""The ``memory`` value naming the process-wide :data:`SHARED_MEMORY` (the default)."""
+
+
+class FitMemory:
+    """Fitted attributes kept in this process, keyed by hyperparameters and data.
+
+    An estimator given a memory (``memory=``) looks its fit up by a key made of its
+    hyperparameters (all but ``memory`` and ``progress``) and the fingerprints of
+    its training and validation data; when the key is there, the fitted attributes
+    are copied from the memory instead of trained again (training is
+    deterministic, so the result is the same), and otherwise the new fit is stored.
+
+    A memory is a handle, like the location of a ``joblib.Memory``: copying it
+    (``copy.copy``, ``copy.deepcopy``, and so :func:`sklearn.base.clone` of an
+    estimator that holds it) gives the same memory, so an estimator, its clones
+    and the estimator a predictor clones from its ``estimator`` parameter share
+    it. Pickled, it comes back empty (what it holds is a cache), except
+    :data:`SHARED_MEMORY`, which comes back as the receiving process's own.
+
+    Parameters
+    ----------
+    maxsize : int, default 32
+        Fits kept; the least recently used one is dropped first.
+    """
+
+    def __init__(self, maxsize: int = MEMO_SIZE):
+        if int(maxsize) < 1:
+            raise ValueError(f"FitMemory: maxsize must be >= 1, got {maxsize!r}")
+        self.maxsize = int(maxsize)
+        self._fits: OrderedDict = OrderedDict()
+
+    def __len__(self) -> int:
+        return len(self._fits)
+
+    def __contains__(self, key) -> bool:
+        return key in self._fits
+
+    def get(self, key) -> dict | None:
+        """A deep copy of the attributes stored under ``key`` (now the most recently used), or None."""
+        if key not in self._fits:
+            return None
+        self._fits.move_to_end(key)
+        return copy.deepcopy(self._fits[key])
+
+    def put(self, key, attrs: dict) -> None:
+        """Store a deep copy of ``attrs`` (attribute name to value) under ``key``.
+
+        Parameters
+        ----------
+        key : hashable
+            The fit's hyperparameters and data fingerprints.
+        attrs : dict of str to object
+            The fitted attributes to restore on a later hit.
+        """
+        self._fits[key] = copy.deepcopy(attrs)
+        while len(self._fits) > self.maxsize:
+            self._fits.popitem(last=False)
+
+    def clear(self) -> None:
+        """Forget every fit."""
+        self._fits.clear()
+
+    def __copy__(self) -> "FitMemory":
+        return self
+
+    def __deepcopy__(self, memo) -> "FitMemory":
+        return self
+
+    def __reduce__(self):
+        if self is SHARED_MEMORY:
+            return (_shared_memory, ())
+        return (type(self), (self.maxsize,))
+
+    def __repr__(self) -> str:
+        return f"FitMemory(maxsize={self.maxsize})"
+
+
+SHARED_MEMORY = FitMemory(MEMO_SIZE)
+"""The process-wide memory that ``memory="shared"`` names: within one process (one
+benchmark worker), the joint model, the state-only model and the estimator method of
+a fold fit the same Fusion-KVE once."""
+
+
+def _shared_memory() -> FitMemory:
+    return SHARED_MEMORY
+
+
+def resolve_memory(memory) -> FitMemory | None:
+    """The :class:`FitMemory` a ``memory`` parameter names.
+
+    Parameters
+    ----------
+    memory : None, "shared" or FitMemory
+        None: no memory (every fit trains); ``"shared"``: :data:`SHARED_MEMORY`; a
+        FitMemory: that one.
+
+    Returns
+    -------
+    FitMemory or None
+
+    Raises
+    ------
+    ValueError
+        Any other value.
+    """
+    if memory is None:
+        return None
+    if isinstance(memory, FitMemory):
+        return memory
+    if isinstance(memory, str) and memory == SHARED:
+        return SHARED_MEMORY
+    raise ValueError(f"memory must be None, {SHARED!r} or a FitMemory, got {memory!r}")
+
+
+def float64_copy(module: torch.nn.Module, device=None) -> torch.nn.Module:
+    """A float64 copy of a trained module in eval mode, for inference.
+
+    In float64 a forecast does not depend on which other windows share its batch.
+
+    Parameters
+    ----------
+    module : torch.nn.Module
+    device : str or torch.device, optional
+        Where the copy goes (it stays where ``module`` is when None).
+
+    Returns
+    -------
+    torch.nn.Module
+    """
+    m = copy.deepcopy(module).double()
+    if device is not None:
+        m = m.to(device)
+    return m.eval()
+
+
+def add_input_noise(x: torch.Tensor, noise: float, rng: np.random.Generator) -> torch.Tensor:
+    """``x`` plus Gaussian noise of standard deviation ``noise`` (training augmentation).
+
+    Parameters
+    ----------
+    x : Tensor, shape (B, ...)
+        Scaled inputs of one training batch.
+    noise : float
+        Standard deviation; ``x`` is returned unchanged when it is not > 0.
+    rng : numpy.random.Generator
+        The batch generator's stream (one normal draw per element of ``x``).
+
+    Returns
+    -------
+    Tensor, shape (B, ...)
+        In the dtype and on the device of ``x``.
+    """
+    if not noise > 0:
+        return x
+    return x + torch.as_tensor(rng.normal(0.0, noise, tuple(x.shape)), dtype=x.dtype, device=x.device)
+
+
+def check_video(trials: TrialSet, who: str, what: str) -> None:
+    """Raise a ValueError naming up to three trials of ``trials`` without video.
+
+    Parameters
+    ----------
+    trials : TrialSet
+    who : str
+        What needs the video (the message starts with it).
+    what : str
+        Said in brackets at the end of the message.
+    """
+    if not trials.has_video:
+        missing = [t.trial_id for t in trials if t.video is None][:3]
+        raise ValueError(f"{who} needs video; trials {missing} of {trials.name!r} have none ({what})")
+
+
+class TorchPredictor:
+    """Mixin of the torch predictors (see the module docstring).
+
+    It reads the hyperparameters ``backbone``, ``image_size``, ``backbone_weights``,
+    ``cache_dir``, ``device``, ``progress`` and ``random_state`` of the class it is
+    mixed into, and leaves the attributes named in ``_float64_copies`` (float64
+    inference copies, rebuilt on demand) out of a pickle.
+    """
+
+    _float64_copies: tuple = ()
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        for name in self._float64_copies:
+            state.pop(name, None)
+        return state
+
+    @property
+    def _feature_key(self) -> str:
+        """Name of the frame backbone's per-frame features in ``Trial.features``.
+
+        For example ``"small-cnn@64"`` (:func:`davincinet.vision.feature_key` of
+        ``backbone`` and ``image_size``).
+        """
+        from .vision import feature_key
+
+        return feature_key(self.backbone, self.image_size)
+
+    def _frame_features(self, trials: TrialSet) -> TrialSet:
+        """The trials with the backbone's per-frame features (cached on disk)."""
+        from .vision import frame_features
+
+        if all(self._feature_key in t.features for t in trials):
+            return trials
+        # a randomly initialised backbone is drawn from torch's global generator: seed it
+        seed_torch(split_seed(self.random_state, "backbone"))
+        return frame_features(trials, self.backbone, image_size=self.image_size, cache_dir=self.cache_dir,
+                              device=self.device, progress=self.progress, weights=self.backbone_weights)
