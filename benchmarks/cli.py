@@ -4,8 +4,8 @@
 
     dvbench run [--preset quick|paper] [--dataset synthetic|jigsaws:PATH|table:SPEC]
                 [--methods M ...] [--horizons 1-20] [--folds B,C] [--out DIR] [--jobs N]
-                [--executor local|dask://HOST:PORT] [--device cpu] [--seed N] [--resume]
-                [--config FILE.toml] [--cache-dir DIR] [--no-report] [-q]
+                [--executor local|dask://HOST:PORT] [--device cpu] [--seed N] [--seeds 0,1,2]
+                [--resume] [--config FILE.toml] [--cache-dir DIR] [--no-report] [-q]
     dvbench report DIR
     dvbench methods
     dvbench data check PATH|synthetic
@@ -40,16 +40,6 @@ class UsageError(Exception):
     """A bad argument: printed as one line, exit code 2."""
 
 
-def parse_horizons(text: str) -> list[int]:
-    """``"1-20"``, ``"5,10,20"`` or ``"1-5,10"`` as sorted distinct steps >= 1."""
-    from .config import ConfigError, parse_horizons as parse
-
-    try:
-        return parse(text)
-    except ConfigError as e:
-        raise UsageError(str(e)) from None
-
-
 def _split_list(values):
     from .config import split_list
 
@@ -65,7 +55,7 @@ def _cmd_run(args) -> int:
     cli = {"preset": args.preset, "dataset": args.dataset, "horizons": args.horizons,
            "methods": _split_list(args.methods) or None, "folds": _split_list(args.folds) or None,
            "out": args.out, "jobs": args.jobs, "executor": args.executor, "device": args.device,
-           "seed": args.seed, "resume": args.resume, "cache_dir": args.cache_dir,
+           "seed": args.seed, "seeds": args.seeds, "resume": args.resume, "cache_dir": args.cache_dir,
            "report": False if args.no_report else None}
     t0 = time.time()
     try:
@@ -177,8 +167,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--jobs", type=int, help="parallel fold x method jobs on this machine (joblib; default 1)")
     r.add_argument("--executor", help="local (default) or dask://HOST:PORT to run the jobs on a Dask cluster")
     r.add_argument("--device", help="torch device for methods that have one (default cpu)")
-    r.add_argument("--seed", type=int, help="random_state of every method, validation draws, bootstrap "
-                                            "(default 0)")
+    r.add_argument("--seed", type=int, help="random_state of every method (with --seeds: of those run once), "
+                                            "validation draws, bootstrap (default 0)")
+    r.add_argument("--seeds", help="run each learned method once per seed, e.g. 0,1,2 or 0-4: its random_state; "
+                                   "metrics.csv gets a seed column, the tables mean ± std over seeds; --seed "
+                                   "still draws the validation users and seeds the bootstrap (default: none, "
+                                   "one run per method with --seed)")
     r.add_argument("--resume", action="store_true", default=None,
                    help="continue the run in --out, skipping finished jobs")
     r.add_argument("--config", help="a TOML file with any of these options (and [method_params.NAME])")

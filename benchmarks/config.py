@@ -20,6 +20,7 @@ at its top level, plus the tables ``[synthetic]`` (``make_synthetic`` arguments)
 from __future__ import annotations
 
 import re
+from collections import Counter
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -146,6 +147,7 @@ def parse_horizons(text) -> list[int]:
 
 
 MAX_SEED = 2 ** 32 - 1
+MAX_SEEDS = 1000
 
 
 def parse_seeds(value, what: str = "--seeds") -> list[int]:
@@ -161,9 +163,9 @@ def parse_seeds(value, what: str = "--seeds") -> list[int]:
     ------
     ConfigError
         Nothing given, a part that is not a whole number, a negative or too large
-        seed, or a seed given twice.
+        seed, a seed given twice, or more than :data:`MAX_SEEDS` seeds.
     """
-    allowed = f"allowed: distinct whole numbers 0..{MAX_SEED} as '0,1,2' or '0-4'"
+    allowed = f"allowed: up to {MAX_SEEDS} distinct whole numbers 0..{MAX_SEED}, as '0,1,2' or '0-4'"
     seeds = []
     if isinstance(value, (list, tuple)):
         if not all(isinstance(x, int) and not isinstance(x, bool) for x in value):
@@ -176,7 +178,7 @@ def parse_seeds(value, what: str = "--seeds") -> list[int]:
                 a, sep, b = part.partition("-")
                 if sep and a.strip():  # a range a-b (a leading '-' is a negative number)
                     lo, hi = int(a), int(b)
-                    if lo > hi:
+                    if lo > hi or hi - lo >= MAX_SEEDS:
                         raise ValueError
                     seeds += range(lo, hi + 1)
                 else:
@@ -188,9 +190,11 @@ def parse_seeds(value, what: str = "--seeds") -> list[int]:
     bad = [s for s in seeds if not 0 <= s <= MAX_SEED]
     if bad:
         raise ConfigError(f"bad {what} {value!r}: seed {bad[0]} is out of range; {allowed}")
-    twice = sorted({s for s in seeds if seeds.count(s) > 1})
+    twice = sorted(s for s, n in Counter(seeds).items() if n > 1)
     if twice:
         raise ConfigError(f"bad {what} {value!r}: seed {twice[0]} is given twice; {allowed}")
+    if len(seeds) > MAX_SEEDS:
+        raise ConfigError(f"bad {what} {value!r}: {len(seeds)} seeds; {allowed}")
     return sorted(seeds)
 
 

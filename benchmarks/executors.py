@@ -111,7 +111,7 @@ class DaskExecutor(Executor):
                 result = fut.result()
             except Exception:  # the worker died or the task could not run
                 result = JobResult(job.method, job.fold, error=traceback.format_exc(),
-                                   info={"executor": self.address})
+                                   info={"executor": self.address}, seed=job.seed)
             on_result(result)
 
     def close(self) -> None:

@@ -28,6 +28,8 @@ from matplotlib.patches import Ellipse, Patch
 
 from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 
+from .results import atomic_write_bytes, job_paths
+
 _CHI2_2D_95 = 5.991464547107979  # chi-square quantile, 2 dof, 0.95
 ELLIPSE_STEPS_S = (0.5, 1.0, 2.0)
 
@@ -42,8 +44,6 @@ def _colours(n: int) -> list:
 
 
 def _save(fig: Figure, out: Path, stem: str) -> list[Path]:
-    from .suite import atomic_write_bytes
-
     FigureCanvasAgg(fig)
     paths = []
     for ext, kw in (("png", {"dpi": 150}), ("pdf", {"metadata": {"CreationDate": None}})):
@@ -180,6 +180,8 @@ def fig_accuracy(cells, manifest, methods) -> Figure | None:
 def load_samples(out: Path, manifest: dict, methods) -> tuple[str | None, dict]:
     """``(fold, {method: arrays})`` of the run's first fold that has samples.
 
+    A method trained once per seed (``--seeds``) shows its first seed's sample.
+
     Parameters
     ----------
     out : Path
@@ -187,12 +189,12 @@ def load_samples(out: Path, manifest: dict, methods) -> tuple[str | None, dict]:
     manifest : dict
     methods : list of str
     """
-    from .suite import safe_name
-
+    info = manifest.get("method_info", {})
     for fold in manifest.get("folds", []):
         found = {}
         for m in methods:
-            path = out / "samples" / safe_name(m) / f"{safe_name(fold)}.npz"
+            seed = (info.get(m, {}).get("seeds") or [None])[0]
+            path = job_paths(out, m, fold, seed)["sample"]
             if path.exists():
                 with np.load(path, allow_pickle=False) as z:
                     found[m] = {k: z[k] for k in z.files}

@@ -55,6 +55,9 @@ class Job:
     horizons : tuple of int
     code : str
         Fingerprint of the library code (recorded with the result).
+    seed : int or None
+        The ``random_state`` of this job when its method runs once per seed
+        (``--seeds``; written in the rows' ``seed`` column); None otherwise.
     """
 
     method: str
@@ -66,11 +69,23 @@ class Job:
     t_obs: int
     horizons: tuple
     code: str = ""
+    seed: int | None = None
 
     @property
     def name(self) -> str:
-        """``method/fold``, as the logs and the manifest name a job."""
-        return f"{self.method}/{self.fold}"
+        """``method/fold`` (``method/fold/seedK`` for a seeded job), as the logs and the manifest name a job."""
+        return job_name(self.method, self.fold, self.seed)
+
+
+def job_name(method: str, fold: str, seed: int | None = None) -> str:
+    """``method/fold``, or ``method/fold/seedK`` for a job of seed K.
+
+    Parameters
+    ----------
+    method, fold : str
+    seed : int, optional
+    """
+    return f"{method}/{fold}" if seed is None else f"{method}/{fold}/seed{seed}"
 
 
 @dataclass
@@ -104,6 +119,8 @@ class JobResult:
         The traceback when the job failed.
     info : dict
         Timings, cache hit, fitted summary.
+    seed : int or None
+        The job's seed (:attr:`Job.seed`).
     """
 
     method: str
@@ -112,11 +129,12 @@ class JobResult:
     sample: dict | None = None
     error: str | None = None
     info: dict = field(default_factory=dict)
+    seed: int | None = None
 
     @property
     def name(self) -> str:
-        """``method/fold``."""
-        return f"{self.method}/{self.fold}"
+        """``method/fold`` (``method/fold/seedK`` for a seeded job)."""
+        return job_name(self.method, self.fold, self.seed)
 
     @property
     def ok(self) -> bool:
@@ -305,11 +323,18 @@ def run_job(job: Job, data: FoldData, cache_dir=None) -> JobResult:
         forecasts = forecast_all(pred, windows, max(job.horizons))
         t2 = time.perf_counter()
         rows = score_forecasts(windows, forecasts, job.horizons, job.dataset, job.method, job.fold)
+        if job.seed is not None:
+            for r in rows:
+                r["seed"] = job.seed
         sample = prediction_sample(windows, forecasts, data.test.rate_hz)
         t3 = time.perf_counter()
         info.update(fit_s=round(t1 - t0, 3), predict_s=round(t2 - t1, 3), score_s=round(t3 - t2, 3),
                     total_s=round(t3 - t0, 3), n_windows=len(windows))
-        return JobResult(job.method, job.fold, rows=rows, sample=sample, info=info)
-    except Exception:
+        return JobResult(job.method, job.fold, rows=rows, sample=sample, info=info, seed=job.seed)
+    except Exception as e:
         info["total_s"] = round(time.perf_counter() - t0, 3)
-        return JobResult(job.method, job.fold, error=traceback.format_exc(), info=info)
+        error = traceback.format_exc()
+        if job.seed is not None:  # the last line, which summary.md shows, names the seed too
+            error += (f"job {job.name} failed (method {job.method}, fold {job.fold}, seed {job.seed}): "
+                      f"{type(e).__name__}: {e}\n")
+        return JobResult(job.method, job.fold, error=error, info=info, seed=job.seed)

@@ -51,6 +51,72 @@ def _fit_small(method: str, seed: int, backbone: str = "small-cnn"):
     return pred, data.select(users=users[2])[0]
 
 
+WARMUP_TICKS = 5
+"""Forecasting ticks left out of the statistics: the first forecasts warm the allocator up."""
+
+
+def stream(online, trial, n: int) -> tuple[list, list]:
+    """Feed a trial's first ``n`` rows to an online predictor, timing each tick that forecasts.
+
+    Frames are rendered before the clock starts, so decoding is not counted.
+
+    Parameters
+    ----------
+    online : davincinet.online.OnlinePredictor
+        Fresh (or :meth:`~davincinet.online.OnlinePredictor.reset`).
+    trial : Trial
+    n : int
+        Rows to feed, at most ``len(trial)``.
+
+    Returns
+    -------
+    times_s : list of float
+        Seconds of each forecasting tick, in order.
+    forecasts : list of OnlineForecast
+        What those ticks returned (rows ``t_obs - 1 .. n - 1``).
+    """
+    frames = None
+    if online.needs_frames:  # render before timing
+        frames = [f for _, f in trial.video.read_many(trial.frame_index[:n])]
+    times, forecasts = [], []
+    for t in range(n):
+        frame = None if frames is None else frames[t]
+        ev = None if trial.events is None else trial.events[t]
+        t0 = time.perf_counter()
+        fc = online.step(trial.kinematics[t], trial.targets[t], frame, ev)
+        dt = time.perf_counter() - t0
+        if fc.trajectory is not None or fc.states is not None:
+            times.append(dt)
+            forecasts.append(fc)
+    return times, forecasts
+
+
+def latency_row(method: str, dtype: str, backbone: str | None, times_s) -> dict:
+    """The reported row of one method and dtype: tick latencies after :data:`WARMUP_TICKS`, in ms.
+
+    Parameters
+    ----------
+    method : str
+    dtype : str
+    backbone : str or None
+        Frame backbone of a vision method, None for a method without video.
+    times_s : sequence of float
+        Seconds of each forecasting tick (:func:`stream`).
+
+    Returns
+    -------
+    dict
+        ``method, dtype, backbone, ticks, median_ms, p99_ms, max_ms, target_ms``: the
+        target (:data:`TARGETS_MS`) applies to a method without video or with the
+        small backbone only.
+    """
+    times = np.asarray(times_s[WARMUP_TICKS:]) * 1e3
+    return {"method": method, "dtype": dtype, "backbone": backbone, "ticks": int(len(times)),
+            "median_ms": float(np.median(times)), "p99_ms": float(np.percentile(times, 99)),
+            "max_ms": float(times.max()),
+            "target_ms": TARGETS_MS.get(method) if backbone in (None, "small-cnn") else None}
+
+
 def measure(method: str, ticks: int = 300, dtype: str = "float64", seed: int = 0,
             backbone: str = "small-cnn") -> dict:
     """Latency per forecasting tick of one method, in ms.
@@ -69,31 +135,16 @@ def measure(method: str, ticks: int = 300, dtype: str = "float64", seed: int = 0
     -------
     dict
         ``method, dtype, backbone, ticks, median_ms, p99_ms, max_ms, target_ms``
-        (``backbone`` is None for a method without video).
+        (``backbone`` is None for a method without video), see :func:`latency_row`.
     """
     from davincinet.online import OnlinePredictor
 
     pred, trial = _fit_small(method, seed, backbone)
     online = OnlinePredictor(pred, dtype=dtype)
-    n = min(int(ticks) + online.T + 5, len(trial))
-    frames = None
-    if online.needs_frames:  # render before timing
-        frames = [f for _, f in trial.video.read_many(trial.frame_index[:n])]
-    times = []
-    for t in range(n):
-        frame = None if frames is None else frames[t]
-        ev = None if trial.events is None else trial.events[t]
-        t0 = time.perf_counter()
-        fc = online.step(trial.kinematics[t], trial.targets[t], frame, ev)
-        dt = time.perf_counter() - t0
-        if fc.trajectory is not None or fc.states is not None:
-            times.append(dt)
-    times = np.asarray(times[5:]) * 1e3  # the first forecasts warm the allocator up
+    n = min(int(ticks) + online.T + WARMUP_TICKS, len(trial))
+    times, _ = stream(online, trial, n)
     used = backbone if online.needs_frames else None  # _fit_small gave every vision method this one
-    return {"method": method, "dtype": dtype, "backbone": used, "ticks": int(len(times)),
-            "median_ms": float(np.median(times)), "p99_ms": float(np.percentile(times, 99)),
-            "max_ms": float(times.max()),
-            "target_ms": TARGETS_MS.get(method) if used in (None, "small-cnn") else None}
+    return latency_row(method, dtype, used, times)
 
 
 def main(argv=None) -> int:

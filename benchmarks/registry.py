@@ -2,8 +2,9 @@
 
 Each family registers its methods in a module of :mod:`benchmarks.methods`, listed
 in :data:`METHOD_MODULES`. A method has a factory (usually the predictor class), a
-one-line description that ``dvbench methods`` prints, the tasks it does, whether it
-is an oracle, what inputs it needs, and hyperparameters per preset.
+one-line description that ``dvbench methods`` prints, what inputs it needs, and
+hyperparameters per preset. The tasks it does and whether it is an oracle are the
+predictor's own (its ``tasks`` and ``oracle``), not declared again here.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ METHOD_MODULES = (
     "benchmarks.methods.kalman",
     "benchmarks.methods.markov",
     "benchmarks.methods.davincinet",
+    "benchmarks.methods.learned",
 )
 """Modules whose import registers methods (a family adds its module here)."""
 
@@ -36,23 +38,65 @@ class MethodSpec:
         ``factory(**params)`` returns an unfitted predictor.
     description : str
         One line.
-    tasks : tuple of str
-        ``"trajectory"``, ``"state"``, ``"estimate"``.
-    oracle : bool
-        Reads ground-truth labels of the observed window.
     needs : tuple of str
         Inputs the dataset must have: ``"video"``, ``"events"``.
     presets : dict of str to dict
         Hyperparameters per preset (``quick``, ``paper``); missing presets use ``{}``.
+    seeded : bool or None
+        Whether ``--seeds`` runs the method once per seed (see :attr:`per_seed`);
+        None (the default) decides from the predictor.
     """
 
     name: str
     factory: Callable
     description: str
-    tasks: tuple
-    oracle: bool = False
     needs: tuple = ()
     presets: dict = field(default_factory=dict)
+    seeded: bool | None = None
+
+    @property
+    def per_seed(self) -> bool:
+        """Whether ``--seeds`` runs the method once per seed, with ``random_state`` set to each.
+
+        The spec's ``seeded`` when it is given; else the predictor class's own
+        ``seeded`` attribute when it has one; else True for a learned predictor whose
+        fit depends on its seed: one with a ``random_state`` hyperparameter whose class
+        comes from :mod:`davincinet` (torch initialisation, batch order, dropout). The
+        classical predictors run once: their fits are deterministic (the Markov and
+        HMM ones use ``random_state`` only to draw a held-out user when ``fit`` is
+        given no validation user, which the suite always gives, or to start an
+        ``n_mix > 1`` mixture).
+        """
+        if self.seeded is not None:
+            return bool(self.seeded)
+        value = getattr(self.factory, "seeded", None)
+        if isinstance(value, bool):
+            return value
+        try:
+            pred = self.make("quick")
+            has = "random_state" in pred.get_params(deep=False)
+        except Exception:  # a broken method: its jobs fail (and are recorded) once
+            return False
+        return has and type(pred).__module__.split(".")[0] == "davincinet"
+
+    @property
+    def tasks(self) -> tuple:
+        """What the method does (``"trajectory"``, ``"state"``, ``"estimate"``): its predictor's ``tasks``."""
+        return tuple(self._predictor_attribute("tasks", tuple, ()))
+
+    @property
+    def oracle(self) -> bool:
+        """Whether it reads ground-truth labels of the observed window: its predictor's ``oracle``."""
+        return bool(self._predictor_attribute("oracle", bool, False))
+
+    def _predictor_attribute(self, name: str, kind: type, default):
+        # a plain class attribute of the factory; else (a property that depends on the
+        # hyperparameters, e.g. daVinciNet's variant, or a factory function) the
+        # attribute of a predictor made with the quick preset's hyperparameters
+        value = getattr(self.factory, name, None)
+        if not isinstance(value, kind):
+            value = getattr(self.make("quick"), name, default)
+        return value
 
     def params(self, preset: str) -> dict:
         """The hyperparameters of ``preset`` (a copy; ``{}`` when the method has none for it)."""

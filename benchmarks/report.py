@@ -13,9 +13,13 @@ writes
 
 Every cell is the mean over folds with the std and a bootstrap 95 % CI over users;
 the best non-oracle method of each column is bold and ``*`` marks a Wilcoxon
-signed-rank p < 0.05 against it (:mod:`benchmarks.stats`). No published numbers
-are quoted: the daVinciNet paper's Table II/III cells could not be found in the
-stored copies of the paper, and numbers are not typed in from memory.
+signed-rank p < 0.05 against it (:mod:`benchmarks.stats`). In a run with
+``--seeds`` a method trained once per seed is labelled ``method (k seeds)``: its cell
+is the mean over seeds of the fold-averaged value ± its std over seeds, and the CI
+and the test use its per-fold means over seeds; the CSV tables gain ``n_seeds`` and
+``std_seeds``. No published numbers are quoted: the daVinciNet paper's Table II/III
+cells could not be found in the stored copies of the paper, and numbers are not
+typed in from memory.
 """
 
 from __future__ import annotations
@@ -29,6 +33,8 @@ from pathlib import Path
 
 from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 
+from .figures import write_figures
+from .results import atomic_write_text, read_metrics
 from .stats import AXIS_MEAN, summarize
 
 TABLE2_METRICS = (("rmse", "RMSE (mm)"), ("mae", "MAE (mm)"), ("mape", "MAPE (%)"))
@@ -44,8 +50,6 @@ class ReportError(ValueError):
 # --------------------------------------------------------------------------- input
 def load_run(out) -> tuple[list[dict], dict]:
     """``metrics.csv`` rows and ``manifest.json`` of a results folder."""
-    from .suite import read_metrics
-
     out = Path(out)
     if not (out / "metrics.csv").is_file():
         raise ReportError(f"{out} has no metrics.csv; give the folder of a `dvbench run`")
@@ -138,14 +142,23 @@ def _mark(c: dict) -> str:
     return "*" if (not c["best"]) and math.isfinite(p) and p < P_THRESHOLD else ""
 
 
+def _spread(c: dict) -> float:
+    # the std over seeds for a method trained once per seed, else over folds
+    return c["std_seeds"] if c.get("n_seeds", 0) >= 2 else c["std"]
+
+
 def md_cell(c: dict | None) -> str:
-    """A table cell in Markdown: ``mean* ± std [low, high]``, bold for the best ("–" for none)."""
+    """A table cell in Markdown: ``mean* ± std [low, high]``, bold for the best ("–" for none).
+
+    The std is over folds, or over seeds for a method run once per seed (``n_seeds``
+    of 2 or more).
+    """
     if c is None:
         return "–"
     m = c["metric"]
     mean = _number(c["mean"], m)
     mean = f"**{mean}**" if c["best"] else mean + _mark(c)
-    std = _number(c["std"], m)
+    std = _number(_spread(c), m)
     ci = f" [{_number(c['ci_low'], m)}, {_number(c['ci_high'], m)}]" if math.isfinite(c["ci_low"]) else ""
     return f"{mean} ± {std}{ci}"
 
@@ -163,7 +176,7 @@ def tex_cell(c: dict | None) -> str:
     m = c["metric"]
     mean = _number(c["mean"], m)
     mean = f"\\textbf{{{mean}}}" if c["best"] else mean + ("$^{*}$" if _mark(c) else "")
-    std = _number(c["std"], m).replace("–", "--")
+    std = _number(_spread(c), m).replace("–", "--")
     if math.isfinite(c["ci_low"]):
         ci = f"{_number(c['ci_low'], m)}, {_number(c['ci_high'], m)}"
         return f"\\begin{{tabular}}[t]{{@{{}}r@{{}}}}{mean}$\\pm${std}\\\\{{\\scriptsize[{ci}]}}\\end{{tabular}}"
@@ -171,7 +184,9 @@ def tex_cell(c: dict | None) -> str:
 
 
 def _label(manifest: dict, method: str) -> str:
-    return method + (" (oracle)" if is_oracle(manifest, method) and "oracle" not in method else "")
+    n = len(manifest.get("method_info", {}).get(method, {}).get("seeds") or ())
+    return (method + (" (oracle)" if is_oracle(manifest, method) and "oracle" not in method else "")
+            + (f" ({n} seed{'s' if n != 1 else ''})" if n else ""))
 
 
 def _var_tex(v: str) -> str:
@@ -196,14 +211,28 @@ def _csv(records: list[dict], columns: list[str]) -> str:
 
 CELL_COLUMNS = ["method", "oracle", "task", "horizon_step", "horizon_s", "variable", "metric", "mean", "std",
                 "ci_low", "ci_high", "n_folds", "better", "best", "best_method", "p_vs_best"]
+SEED_CELL_COLUMNS = CELL_COLUMNS + ["n_seeds", "std_seeds"]
+"""The CSV tables' columns in a run with ``--seeds``."""
+
+
+def _columns(manifest: dict) -> list[str]:
+    return SEED_CELL_COLUMNS if manifest.get("seeds") is not None else CELL_COLUMNS
 
 
 # --------------------------------------------------------------------------- tables
 def _legend(manifest: dict) -> str:
     n = len(manifest.get("folds", []))
-    return (f"Each cell: mean ± std over {n} LOUO folds [bootstrap 95 % CI over users]. Bold: the best "
+    text = (f"Each cell: mean ± std over {n} LOUO folds [bootstrap 95 % CI over users]. Bold: the best "
             f"non-oracle method of the column; * : Wilcoxon signed-rank p < {P_THRESHOLD} against it, "
             "paired over folds.")
+    n_seeds = {len(i["seeds"]) for i in manifest.get("method_info", {}).values() if i.get("seeds")}
+    if n_seeds and max(n_seeds) >= 2:
+        text += (" A method marked (k seeds) was trained once per seed: mean over the seeds of its "
+                 "fold-averaged value ± its std over seeds; the CI and the test use its per-fold means "
+                 "over seeds.")
+    elif n_seeds:
+        text += " A method marked (1 seed) was trained with the one seed of --seeds (± over folds)."
+    return text
 
 
 def table2(cells: list[dict], manifest: dict, methods: list[str]) -> dict | None:
@@ -249,7 +278,7 @@ def table2(cells: list[dict], manifest: dict, methods: list[str]) -> dict | None
         if i < len(traj) - 1:
             tex.append("\\midrule")
     tex += ["\\bottomrule", "\\end{tabular}", "\\end{table*}", ""]
-    return {"md": "\n".join(md) + "\n", "tex": "\n".join(tex), "csv": _csv(records, CELL_COLUMNS),
+    return {"md": "\n".join(md) + "\n", "tex": "\n".join(tex), "csv": _csv(records, _columns(manifest)),
             "step": step, "seconds": secs, "columns": cols, "methods": traj, "cells": at}
 
 
@@ -317,7 +346,7 @@ def table3(cells: list[dict], manifest: dict, methods: list[str]) -> dict | None
     tex += ["\\end{table}", ""]
     head = [f"## {title}", "", _legend(manifest) + " Accuracy and macro-F1 in %.", ""]
     return {"md": "\n".join(head + md), "body": "\n".join(md), "tex": "\n".join(tex),
-            "csv": _csv(records, CELL_COLUMNS)}
+            "csv": _csv(records, _columns(manifest))}
 
 
 # --------------------------------------------------------------------------- summary
@@ -329,6 +358,21 @@ def _headline_mae(t2: dict, manifest: dict) -> list[str]:
         lines.append(f"| {_label(manifest, m)} | "
                      + " | ".join(md_cell(t2["cells"].get((m, v, "mae"))) for v in cols) + " |")
     return lines + [""]
+
+
+def _seeds_lines(manifest: dict) -> list[str]:
+    seeds = manifest.get("seeds")
+    if seeds is None:
+        return []
+    info = manifest.get("method_info", {})
+    seeded = [m for m in manifest.get("methods", []) if info.get(m, {}).get("seeds")]
+    once = [m for m in manifest.get("methods", []) if m not in seeded]
+    text = (f"- {len(seeds)} seed{'s' if len(seeds) != 1 else ''} ({', '.join(str(s) for s in seeds)}): "
+            + (", ".join(f"`{m}`" for m in seeded) + " trained once per seed (its random_state)"
+               if seeded else "no method here is trained per seed"))
+    if once:
+        text += f"; {', '.join(f'`{m}`' for m in once)} once, with seed {manifest.get('seed')}"
+    return [text]
 
 
 def summary_markdown(manifest: dict, t2: dict | None, t3: dict | None, figures: list[Path],
@@ -360,6 +404,7 @@ def summary_markdown(manifest: dict, t2: dict | None, t3: dict | None, figures: 
              f"{ds.get('n_trials', '?')} trials of {len(users)} users, {ds.get('frames', '?')} rows at {rate:g} Hz",
              f"- preset `{cfg.get('preset')}`, seed {cfg.get('seed')}, T_obs {cfg.get('t_obs')}, horizons "
              + (f"{min(hs)}-{max(hs)} steps ({min(hs) / rate:g}-{max(hs) / rate:g} s)" if hs else "?"),
+             *_seeds_lines(manifest),
              f"- LOUO folds (held-out users): {', '.join(manifest.get('folds', []))}"
              + ("; a validation user is drawn from each fold's training users" if cfg.get("validation") else ""),
              f"- git commit `{str(manifest.get('git_commit') or '?')[:10]}`"
@@ -408,9 +453,6 @@ def write_report(out, seed: int | None = None) -> list[Path]:
     ReportError
         The folder holds no run.
     """
-    from .figures import write_figures
-    from .suite import atomic_write_text
-
     out = Path(out)
     rows, manifest = load_run(out)
     seed = int(manifest.get("seed", 0) if seed is None else seed)
@@ -426,7 +468,7 @@ def write_report(out, seed: int | None = None) -> list[Path]:
         atomic_write_text(tables / name, text)
         written.append(tables / name)
 
-    put("per_horizon.csv", _csv(cells, CELL_COLUMNS))
+    put("per_horizon.csv", _csv(cells, _columns(manifest)))
     t2 = table2(cells, manifest, methods)
     t3 = table3(cells, manifest, methods)
     for name, t in (("table2", t2), ("table3", t3)):

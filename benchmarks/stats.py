@@ -16,6 +16,13 @@ values by
 A derived variable ``xyz`` (the mean over the axis variables x1..z2 of a fold) is
 added for RMSE and MAE, as a single figure per method (not for MAPE, which an axis
 whose positions pass near zero would dominate).
+
+Rows of a run with ``--seeds`` carry a ``seed``. A method trained once per seed has,
+per fold, the mean of its values over the seeds: the mean, the fold std, the CI and
+the test use these per-fold means, so the mean is also the mean over seeds of each
+seed's fold-averaged value (when every (fold, seed) job finished). Its spread over
+seeds is ``std_seeds``, the sample std over seeds of the per-seed fold-averaged
+values, with ``n_seeds`` (0 for a method run once).
 """
 
 from __future__ import annotations
@@ -42,24 +49,67 @@ def better(metric: str) -> str | None:
     return None
 
 
-def fold_values(rows: list[dict]) -> dict:
-    """``{(method, task, step, variable, metric): {fold: value}}`` with the ``xyz`` mean added.
+def seed_values(rows: list[dict]) -> dict:
+    """``{(method, task, step, variable, metric): {(fold, seed): value}}`` with the ``xyz`` mean added.
 
-    A fold enters the ``xyz`` mean only when it has every axis variable.
+    ``seed`` is the row's ``seed`` (None for a row without one: a run without
+    ``--seeds``, or a method run once). A (fold, seed) enters the ``xyz`` mean only
+    when it has every axis variable.
     """
     cells: dict = defaultdict(dict)
     axes: dict = defaultdict(lambda: defaultdict(list))
     for r in rows:
         key = (r["method"], r["task"], r["horizon_step"], r["variable"], r["metric"])
-        cells[key][r["fold"]] = float(r["value"])
+        at = (r["fold"], r.get("seed"))
+        cells[key][at] = float(r["value"])
         # not MAPE: an axis whose positions pass near 0 would swamp the mean
         if r["metric"] in ("rmse", "mae") and _AXIS.fullmatch(r["variable"]):
-            axes[(r["method"], r["task"], r["horizon_step"], AXIS_MEAN, r["metric"])][r["fold"]].append(
+            axes[(r["method"], r["task"], r["horizon_step"], AXIS_MEAN, r["metric"])][at].append(
                 float(r["value"]))
-    for key, per_fold in axes.items():
-        n_axes = max(len(v) for v in per_fold.values())
-        cells[key] = {f: float(np.mean(v)) for f, v in per_fold.items() if len(v) == n_axes}
+    for key, per_job in axes.items():
+        n_axes = max(len(v) for v in per_job.values())
+        cells[key] = {at: float(np.mean(v)) for at, v in per_job.items() if len(v) == n_axes}
     return dict(cells)
+
+
+def fold_values(rows: list[dict]) -> dict:
+    """``{(method, task, step, variable, metric): {fold: value}}`` with the ``xyz`` mean added.
+
+    A fold's value is the mean over its seeds of :func:`seed_values` (its one value
+    when it has no seeds).
+    """
+    return {key: _mean_over_seeds(per_job) for key, per_job in seed_values(rows).items()}
+
+
+def _mean_over_seeds(per_job: dict) -> dict:
+    by_fold: dict = defaultdict(list)
+    for (fold, _), v in per_job.items():
+        by_fold[fold].append(v)
+    return {f: v[0] if len(v) == 1 else float(np.mean(v)) for f, v in by_fold.items()}
+
+
+def seed_spread(per_job: dict) -> tuple[int, float]:
+    """``(n_seeds, std_seeds)`` of one cell: the sample std over seeds of each seed's fold mean.
+
+    Parameters
+    ----------
+    per_job : dict
+        ``{(fold, seed): value}``, one cell of :func:`seed_values`.
+
+    Returns
+    -------
+    n_seeds : int
+        0 when the values have no seed.
+    std_seeds : float
+        NaN with fewer than 2 seeds.
+    """
+    by_seed: dict = defaultdict(list)
+    for (_, seed), v in per_job.items():
+        if seed is not None:
+            by_seed[seed].append(v)
+    if len(by_seed) < 2:
+        return len(by_seed), float("nan")
+    return len(by_seed), float(np.std([np.mean(v) for v in by_seed.values()], ddof=1))
 
 
 def step_seconds(rows: list[dict]) -> dict:
@@ -132,11 +182,13 @@ def summarize(rows: list[dict], *, oracles=(), seed: int = 0, n_resamples: int =
     -------
     list of dict
         Keys ``method, task, horizon_step, horizon_s, variable, metric, mean, std,
-        ci_low, ci_high, n_folds, oracle, better, best, best_method, p_vs_best``;
-        sorted like ``metrics.csv``.
+        ci_low, ci_high, n_folds, n_seeds, std_seeds, oracle, better, best,
+        best_method, p_vs_best``; sorted like ``metrics.csv``. With seeds the fold
+        values are the means over seeds (see the module's notes).
     """
     oracles = set(oracles)
-    cells = fold_values(rows)
+    per_job = seed_values(rows)
+    cells = {key: _mean_over_seeds(v) for key, v in per_job.items()}
     secs = step_seconds(rows)
     keys = sorted(cells, key=lambda k: (k[0], k[1], k[2], k[3], k[4]))
     out = {}
@@ -148,11 +200,12 @@ def summarize(rows: list[dict], *, oracles=(), seed: int = 0, n_resamples: int =
         low, high = bootstrap_ci(vals, seed=seed, n_resamples=n_resamples, confidence=confidence)
         for i, k in enumerate(group):
             v = vals[i]
+            n_seeds, std_seeds = seed_spread(per_job[k])
             out[k] = {"method": k[0], "task": k[1], "horizon_step": k[2], "horizon_s": secs.get(k[2], 0.0),
                       "variable": k[3], "metric": k[4], "mean": float(v.mean()),
                       "std": float(v.std(ddof=1)) if len(v) > 1 else float("nan"),
                       "ci_low": float(low[i]), "ci_high": float(high[i]), "n_folds": len(v),
-                      "oracle": k[0] in oracles, "better": better(k[4]) or "", "best": False,
+                      "n_seeds": n_seeds, "std_seeds": std_seeds, "oracle": k[0] in oracles, "better": better(k[4]) or "", "best": False,
                       "best_method": "", "p_vs_best": float("nan")}
     columns: dict = defaultdict(list)
     for k in keys:

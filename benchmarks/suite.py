@@ -5,7 +5,7 @@ the fold's training users (or loads the fit from the model cache), forecasts eve
 window of the held-out user and scores every requested horizon step
 (:mod:`benchmarks.jobs`). Jobs run in this process, in joblib workers or on a Dask
 cluster (:mod:`benchmarks.executors`); the driver writes each job's results
-atomically, the metric rows last::
+atomically, the metric rows last (the file helpers are in :mod:`benchmarks.results`)::
 
     OUT/jobs/<method>/<fold>.csv     metric rows (its presence marks the job done)
     OUT/jobs/<method>/<fold>.json    timings, cache hit or miss, host
@@ -20,26 +20,29 @@ writes the same ``metrics.csv``, byte for byte, as an uninterrupted run: the row
 depend only on the data, the methods' configs and the seed; timings and host facts
 live in the manifest and the job ``.json`` files.
 
+With ``--seeds`` (``config.seeds``) each learned method
+(:attr:`~benchmarks.registry.MethodSpec.per_seed`) has one job per (fold, seed),
+fitted with ``random_state`` set to the seed; its files are
+``OUT/jobs/<method>/<fold>@seed<k>.csv`` and so on, its name ``method/fold/seed<k>``,
+and ``metrics.csv`` gains a ``seed`` column after ``fold`` (empty for the methods that
+run once, with ``random_state = seed`` as without ``--seeds``).
+
 :func:`plan_run` checks everything (dataset, methods, folds, horizons, the results
 folder) before anything is written; :func:`execute` runs the plan.
 """
 
 from __future__ import annotations
 
-import csv
-import hashlib
 import inspect
 import io
 import json
 import logging
 import os
 import platform
-import re
 import resource
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,123 +56,15 @@ from .cache import IGNORED_PARAMS, ModelCache, cache_key, canonical, code_finger
 from .config import ConfigError, RunConfig, resolve_config  # noqa: F401  (re-exported)
 from .datasets import DatasetSpecError, load_dataset
 from .executors import make_executor
-from .jobs import FoldData, Job, JobResult, forecast_all, score_forecasts
-
-METRIC_COLUMNS = ("dataset", "method", "task", "fold", "horizon_step", "horizon_s", "variable",
-                  "metric", "value", "n")
+from .jobs import FoldData, Job, JobResult
+from .report import write_report
+from .results import (atomic_write_bytes, atomic_write_text, clean_partial, collect_rows, job_paths,
+                      metrics_csv_text, sort_key)
 
 log = logging.getLogger("dvbench")
 
 # options that change where and how fast a run goes, not its results
 _NOT_RESULTS = ("jobs", "executor", "out", "cache_dir", "resume", "report")
-
-
-# --------------------------------------------------------------------------- files
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write a file so that readers see the old or the new content, never a part.
-
-    Parameters
-    ----------
-    path : Path
-    data : bytes
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """:func:`atomic_write_bytes` of UTF-8 text.
-
-    Parameters
-    ----------
-    path : Path
-    text : str
-    """
-    atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def metrics_csv_text(rows: list[dict]) -> str:
-    """Rows as CSV text with :data:`METRIC_COLUMNS`; floats as ``repr`` (exact round trip)."""
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(METRIC_COLUMNS)
-    for r in rows:
-        w.writerow([repr(float(r[c])) if isinstance(r[c], (float, np.floating)) else r[c]
-                    for c in METRIC_COLUMNS])
-    return buf.getvalue()
-
-
-_csv_text = metrics_csv_text  # the foundation's name
-
-
-def read_metrics(path) -> list[dict]:
-    """Rows of a ``metrics.csv`` (or a job file) with numbers parsed."""
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    for r in rows:
-        r["horizon_step"] = int(r["horizon_step"])
-        r["n"] = int(r["n"])
-        for c in ("horizon_s", "value"):
-            r[c] = float(r[c])
-    return rows
-
-
-def sort_key(r):
-    """The order of ``metrics.csv`` rows: method, task, fold, step, variable, metric."""
-    return (r["method"], r["task"], r["fold"], r["horizon_step"], r["variable"], r["metric"])
-
-
-_sort_key = sort_key
-
-
-def safe_name(name: str) -> str:
-    """A file name for a method or user: itself when harmless, else a slug plus a hash."""
-    name = str(name)
-    if re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", name):
-        return name
-    slug = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._") or "x"
-    return f"{slug}-{hashlib.sha1(name.encode()).hexdigest()[:8]}"
-
-
-def job_paths(out: Path, method: str, fold: str) -> dict:
-    """Where a job's files go: ``{"csv", "json", "sample"}`` paths under ``out``.
-
-    Parameters
-    ----------
-    out : Path
-        The results folder.
-    method, fold : str
-    """
-    m, f = safe_name(method), safe_name(fold)
-    return {"csv": out / "jobs" / m / f"{f}.csv", "json": out / "jobs" / m / f"{f}.json",
-            "sample": out / "samples" / m / f"{f}.npz"}
-
-
-def score_job(pred, windows, horizons: list[int], dataset: str, method: str, fold: str) -> list[dict]:
-    """Forecast all windows with a fitted predictor and score every horizon step.
-
-    Parameters
-    ----------
-    pred : Predictor
-        Fitted.
-    windows : Windows
-    horizons : list of int
-    dataset, method, fold : str
-        Written in every row.
-    """
-    return score_forecasts(windows, forecast_all(pred, windows, max(horizons)), horizons, dataset,
-                           method, fold)
 
 
 # --------------------------------------------------------------------------- facts
@@ -287,13 +182,14 @@ def _load(config: RunConfig) -> TrialSet:
         raise ConfigError(f"cannot load dataset {config.dataset!r}: {e}".replace("\n", " ")) from None
 
 
-def _suite_params(spec, config: RunConfig, parallel: bool, progress: bool) -> dict:
+def _suite_params(spec, config: RunConfig, parallel: bool, progress: bool, seed: int | None = None) -> dict:
     """Constructor arguments of a method in this run.
 
     Where the predictor has them and ``method_params`` does not set them, the run
-    sets ``random_state`` (the seed), ``device`` and ``progress`` / ``verbose`` (off
-    with ``-q`` and in workers) over the preset's values, and ``t_obs`` and
-    ``horizon`` (the run's window and longest horizon) unless the preset sets them.
+    sets ``random_state`` (``seed`` for a job of one of ``--seeds``, else the run's
+    seed), ``device`` and ``progress`` / ``verbose`` (off with ``-q`` and in workers)
+    over the preset's values, and ``t_obs`` and ``horizon`` (the run's window and
+    longest horizon) unless the preset sets them.
     """
     params = spec.params(config.preset)
     overrides = dict(config.method_params.get(spec.name, {}))
@@ -304,7 +200,10 @@ def _suite_params(spec, config: RunConfig, parallel: bool, progress: bool) -> di
     bad = sorted(set(overrides) - set(have))
     if bad:
         raise ConfigError(f"method {spec.name!r} has no hyperparameter(s) {bad}; it has: {', '.join(have)}")
-    run = {"random_state": config.seed, "device": config.device,
+    if seed is not None and "random_state" in overrides:
+        raise ConfigError(f"[method_params.{spec.name}] sets random_state, which --seeds sets for each of its "
+                          "jobs; drop one of them")
+    run = {"random_state": config.seed if seed is None else seed, "device": config.device,
            **{name: bool(progress and not parallel) for name in IGNORED_PARAMS}}
     windows = {"t_obs": config.t_obs, "horizon": max(config.horizons)}
     out = {**{k: v for k, v in windows.items() if k in have}, **params,
@@ -340,8 +239,10 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
     ------
     ConfigError
         An unknown method or a method the data lacks inputs for, a fold user who is
-        not in the data, horizons longer than every trial of a user, a results
-        folder that already holds a run (without ``resume``) or a different run.
+        not in the data, horizons longer than every trial of a user, a
+        ``random_state`` in ``method_params`` of a method that ``seeds`` sets, a
+        results folder that already holds a run (without ``resume``) or a different
+        run.
     """
     if trials is None:
         trials = _load(config)
@@ -366,7 +267,9 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
     jobs, info = [], {}
     for name in methods:
         spec = registry.get(name)
-        params = _suite_params(spec, config, parallel, progress)
+        # a learned method runs once per seed of --seeds, the others once (seed None)
+        seeds = list(config.seeds) if config.seeds is not None and spec.per_seed else [None]
+        params = _suite_params(spec, config, parallel, progress, seed=seeds[0])
         code = code_fingerprint(spec.factory)
         factory_name = f"{spec.factory.__module__}.{getattr(spec.factory, '__qualname__', spec.factory)}"
         keyed = {k: v for k, v in params.items() if k not in IGNORED_PARAMS}
@@ -374,21 +277,35 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
             resolved = spec.factory(**params).get_params(deep=False)
         except Exception:
             resolved = params
+        # a seeded method's random_state is its "seeds", not one value
+        shown = ("random_state",) if seeds[0] is not None else ()
         info[name] = {"description": spec.description, "tasks": list(spec.tasks), "oracle": spec.oracle,
-                      "needs": list(spec.needs), "factory": factory_name, "given": canonical(keyed),
-                      "params": canonical({k: v for k, v in resolved.items() if k not in IGNORED_PARAMS})}
-        for fold in folds:
-            key = cache_key({"dataset": fp, "method": name, "factory": factory_name, "params": keyed,
-                             "train": [t.trial_id for t in fold.train],
-                             "valid": [t.trial_id for t in fold.valid] if fold.valid is not None else None,
-                             "code": code})
-            jobs.append(Job(name, fold.test_user, spec.factory, params, key, trials.name, config.t_obs,
-                            tuple(config.horizons), code))
+                      "needs": list(spec.needs), "factory": factory_name,
+                      "given": canonical({k: v for k, v in keyed.items() if k not in shown}),
+                      "params": canonical({k: v for k, v in resolved.items()
+                                           if k not in IGNORED_PARAMS + shown})}
+        if seeds[0] is not None:
+            info[name]["seeds"] = seeds
+        for seed in seeds:
+            if seed is not None:
+                params = _suite_params(spec, config, parallel, progress, seed=seed)
+                keyed = {k: v for k, v in params.items() if k not in IGNORED_PARAMS}
+            for fold in folds:
+                # the seed is in the key through params["random_state"]: the same fit as an
+                # unseeded run whose --seed is this seed, so a shared cache serves both
+                key = cache_key({"dataset": fp, "method": name, "factory": factory_name, "params": keyed,
+                                 "train": [t.trial_id for t in fold.train],
+                                 "valid": [t.trial_id for t in fold.valid] if fold.valid is not None else None,
+                                 "code": code})
+                jobs.append(Job(name, fold.test_user, spec.factory, params, key, trials.name, config.t_obs,
+                                tuple(config.horizons), code, seed))
 
     resume_key = {"dataset_fingerprint": fp, "methods": methods, "folds": [f.test_user for f in folds],
                   "method_params": {m: info[m]["params"] for m in methods},
                   **{k: v for k, v in config.to_dict().items()
                      if k not in _NOT_RESULTS + ("methods", "folds", "dataset", "method_params")}}
+    if config.seeds is None:  # the resume key of a run without --seeds is what it was before them
+        resume_key.pop("seeds", None)
     resume_key = json.loads(json.dumps(canonical(resume_key)))
 
     out = Path(config.out) if config.out else _default_out(config.preset)
@@ -411,18 +328,6 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
 
 
 # --------------------------------------------------------------------------- running
-def _clean_partial(out: Path) -> None:
-    """Remove temporary files of atomic writes that a killed run left behind."""
-    for sub in ("", "jobs", "samples", "tables", "figures"):
-        root = out / sub
-        if root.is_dir():
-            for p in list(root.glob(".*.tmp")) + list(root.glob("*/.*.tmp")):
-                try:
-                    p.unlink()
-                except OSError:
-                    pass
-
-
 def _source_state() -> dict:
     """The git commit and dirty flag of the code as it is now (read when a run starts)."""
     return {"git_commit": _git_commit(),
@@ -435,13 +340,13 @@ def _manifest(plan: RunPlan, status: str, t0: float, failed: dict, executor_name
     summary = trials.summary()
     jobs = {}
     for job in plan.jobs:
-        p = job_paths(plan.out, job.method, job.fold)
+        p = job_paths(plan.out, job.method, job.fold, job.seed)
         if p["json"].exists() and p["csv"].exists():
             try:
                 jobs[job.name] = json.loads(p["json"].read_text())
             except (OSError, ValueError):
                 pass
-    done = sum(job_paths(plan.out, j.method, j.fold)["csv"].exists() for j in plan.jobs)
+    done = sum(job_paths(plan.out, j.method, j.fold, j.seed)["csv"].exists() for j in plan.jobs)
     return {
         "status": status,
         "config": cfg.to_dict(),
@@ -455,6 +360,7 @@ def _manifest(plan: RunPlan, status: str, t0: float, failed: dict, executor_name
                        if k in ("n_trials", "users", "frames", "rate_hz", "target_names", "state_names",
                                 "event_names", "video", "quirks")}},
         "seed": cfg.seed,
+        **({"seeds": cfg.seeds} if cfg.seeds is not None else {}),
         "jobs_total": len(plan.jobs), "jobs_done": done,
         "versions": _versions(), **source,
         "host": _host(), "executor": executor_name, "cache_dir": str(plan.cache_dir),
@@ -474,23 +380,6 @@ def _attach_log(out: Path) -> logging.Handler:
     return handler
 
 
-def collect_rows(out: Path, jobs) -> list[dict]:
-    """Every finished job's rows, sorted (what ``metrics.csv`` holds).
-
-    Parameters
-    ----------
-    out : Path
-        The results folder.
-    jobs : list of Job
-    """
-    rows = []
-    for job in jobs:
-        path = job_paths(out, job.method, job.fold)["csv"]
-        if path.exists():
-            rows += read_metrics(path)
-    return sorted(rows, key=sort_key)
-
-
 def execute(plan: RunPlan) -> Path:
     """Run a plan's unfinished jobs, then write ``metrics.csv``, the manifest and the report.
 
@@ -502,8 +391,6 @@ def execute(plan: RunPlan) -> Path:
     """
     from tqdm import tqdm
 
-    from .report import write_report
-
     t0 = time.time()
     source = _source_state()  # the code this process imported, not what the tree holds when it ends
     cfg, out = plan.config, plan.out
@@ -513,11 +400,12 @@ def execute(plan: RunPlan) -> Path:
     handler = _attach_log(out)
     failed: dict = {}
     try:
-        _clean_partial(out)
+        clean_partial(out)
         # a cache of this run alone holds no other run's writes in progress
         private = plan.cache_dir.resolve().is_relative_to(out.resolve())
         ModelCache(plan.cache_dir).clean_stale(older_than_s=0.0 if private else 3600.0)
-        pending = [j for j in plan.jobs if not job_paths(out, j.method, j.fold)["csv"].exists()]
+        seeded = cfg.seeds is not None  # metrics.csv and the job files have a seed column
+        pending = [j for j in plan.jobs if not job_paths(out, j.method, j.fold, j.seed)["csv"].exists()]
         log.info("run %s: %d jobs, %d to do (%s), dataset %s %s", out, len(plan.jobs), len(pending),
                  executor_name, plan.trials.name, plan.trials.fingerprint()[:12])
         atomic_write_text(out / "manifest.json",
@@ -527,14 +415,14 @@ def execute(plan: RunPlan) -> Path:
                    disable=not plan.progress, dynamic_ncols=True)
 
         def on_result(res: JobResult):
-            paths = job_paths(out, res.method, res.fold)
+            paths = job_paths(out, res.method, res.fold, res.seed)
             if res.ok:
                 if res.sample:
                     buf = io.BytesIO()
                     np.savez(buf, **res.sample)
                     atomic_write_bytes(paths["sample"], buf.getvalue())
                 atomic_write_text(paths["json"], json.dumps(res.info, indent=1, default=str) + "\n")
-                atomic_write_text(paths["csv"], metrics_csv_text(sorted(res.rows, key=sort_key)))
+                atomic_write_text(paths["csv"], metrics_csv_text(sorted(res.rows, key=sort_key), seeded))
                 log.info("job %s done in %.2f s (fit %.2f s, cache %s, %d windows)", res.name,
                          res.info.get("total_s", 0), res.info.get("fit_s", 0), res.info.get("cache"),
                          res.info.get("n_windows", 0))
@@ -552,7 +440,7 @@ def execute(plan: RunPlan) -> Path:
             executor.close()
 
         rows = collect_rows(out, plan.jobs)
-        atomic_write_text(out / "metrics.csv", metrics_csv_text(rows))
+        atomic_write_text(out / "metrics.csv", metrics_csv_text(rows, seeded))
         status = "complete" if not failed else "failed"
         atomic_write_text(out / "manifest.json",
                           json.dumps(_manifest(plan, status, t0, failed, executor_name, source), indent=2,

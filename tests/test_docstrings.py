@@ -21,10 +21,6 @@ it, not imported):
    in its summary); and every documented parameter, return value or attribute whose
    type is an array gives its shape. A shape is written ``shape (N, H, r)``, or as a
    tuple of dimensions such as ``(T, K)`` or ``(T,)``.
-
-Gaps in files another engineer is still editing are listed in :data:`EXPECTED_GAPS`
-(strict expected failures: a listed name that passes fails the test, so the list can
-only shrink).
 """
 
 from __future__ import annotations
@@ -38,12 +34,6 @@ import re
 import pytest
 
 PACKAGES = ("dvbase", "davincinet", "benchmarks")
-
-# Gaps in files another engineer is still editing: exact public names that break the
-# rule today, expected to fail (strict), so fixing a docstring means deleting its line
-# here. Empty: every public name follows the rule (the davincinet gaps of issue 5 are
-# documented). Add a name only for a file someone else is editing, with a comment why.
-EXPECTED_GAPS: set[str] = set()
 
 SECTIONS = {
     "Parameters", "Returns", "Yields", "Receives", "Other Parameters", "Raises", "Warns",
@@ -274,20 +264,6 @@ def problems_of(qualname: str, kind: str, obj, owner) -> list[str]:
 OBJECTS = public_objects()
 
 
-def _params():
-    for qualname, kind, obj, owner in OBJECTS:
-        marks = ()
-        if qualname in EXPECTED_GAPS:
-            marks = pytest.mark.xfail(strict=True, reason="docstring gap in a file still being edited")
-        yield pytest.param(qualname, kind, obj, owner, id=qualname, marks=marks)
-
-
-def test_expected_gaps_are_public_names():
-    names = {q for q, *_ in OBJECTS}
-    assert not EXPECTED_GAPS - names, f"EXPECTED_GAPS lists names that do not exist: {EXPECTED_GAPS - names}"
-    assert all(q.startswith("davincinet.") and not q.startswith("davincinet.vision") for q in EXPECTED_GAPS)
-
-
 def test_the_checker_sees_the_whole_project():
     names = {q for q, *_ in OBJECTS}
     for expected in ("dvbase.data.trial.Trial", "dvbase.kalman.predictors.KalmanPredictor.fit",
@@ -360,7 +336,7 @@ def test_the_checker_catches_each_kind_of_gap():
     assert any("unknown section" in p for p in problems_of("t.bad_header", "function", bad_header, None))
 
 
-@pytest.mark.parametrize("qualname, kind, obj, owner", list(_params()))
+@pytest.mark.parametrize("qualname, kind, obj, owner", [pytest.param(*o, id=o[0]) for o in OBJECTS])
 def test_numpydoc_docstring(qualname, kind, obj, owner):
     problems = problems_of(qualname, kind, obj, owner)
     assert not problems, f"{qualname} ({kind}): " + "; ".join(problems)

@@ -10,8 +10,9 @@ from benchmarks import registry
 from benchmarks.cli import main
 from benchmarks.config import ConfigError, load_preset, resolve_config
 from benchmarks.registry import MethodSpec
-from benchmarks.suite import plan_run, read_metrics
-from dvbase.checks import check_predictor
+from benchmarks.results import read_metrics
+from benchmarks.suite import plan_run
+from dvbase.checks import parametrize_with_checks
 from test_suite_fakes import (CountingPrior, JointFake, NoisyVelocity, SpeedEstimator, fake_methods)
 
 SMALL = """
@@ -41,10 +42,10 @@ def run_cli(config, out, *extra, methods=("fake-cv", "fake-prior"), report=False
                  "--methods", *methods, *extra] + ([] if report else ["--no-report"]))
 
 
-@pytest.mark.parametrize("pred", [NoisyVelocity(random_state=0), CountingPrior(random_state=0),
-                                  SpeedEstimator(), JointFake(random_state=0)], ids=type)
-def test_fakes_follow_the_protocol(pred):
-    assert "no look-ahead" in check_predictor(pred)
+@parametrize_with_checks([NoisyVelocity(random_state=0), CountingPrior(random_state=0), SpeedEstimator(),
+                          JointFake(random_state=0)], ids=lambda p: type(p).__name__)
+def test_fakes_follow_the_protocol(check):
+    check()
 
 
 def test_config_precedence_preset_then_file_then_command_line(tmp_path):
@@ -104,8 +105,7 @@ def test_plan_checks_folds_inputs_horizons_and_params(small_config, tmp_path, fa
         plan_run(resolve_config({**base, "folds": ["B", "Z"]}, small_config))
     with pytest.raises(ConfigError, match="have no trial of t_obs \\+ max horizon = 2020 rows"):
         plan_run(resolve_config({**base, "horizons": "2000"}, small_config))
-    registry.register(MethodSpec("fake-video", NoisyVelocity, "needs video", tasks=("trajectory",),
-                                 needs=("video",)))
+    registry.register(MethodSpec("fake-video", NoisyVelocity, "needs video", needs=("video",)))
     try:
         with pytest.raises(ConfigError, match="method 'fake-video' needs video, which dataset 'synthetic'"):
             plan_run(resolve_config({**base, "methods": ["fake-video"]}, small_config))
@@ -142,7 +142,7 @@ class Windowed(NoisyVelocity):
 
 
 def test_plan_sets_windows_unless_the_preset_does(small_config, tmp_path, fakes):
-    registry.register(MethodSpec("fake-win", Windowed, "window parameters", tasks=("trajectory",),
+    registry.register(MethodSpec("fake-win", Windowed, "window parameters",
                                  presets={"paper": {"t_obs": 8}}))
     try:
         def params(**cli):
@@ -311,7 +311,7 @@ def test_cache_key_sees_nested_estimators_and_arrays():
 
 
 def test_a_method_that_cannot_be_built_fails_its_jobs_only(small_config, tmp_path, fakes):
-    registry.register(MethodSpec("fake-broken", NoisyVelocity, "a preset with a wrong name", tasks=("trajectory",),
+    registry.register(MethodSpec("fake-broken", NoisyVelocity, "a preset with a wrong name",
                                  presets={"quick": {"no_such_parameter": 1}}))
     try:
         assert run_cli(small_config, tmp_path / "o", methods=("fake-broken", "fake-cv")) == 1

@@ -2,8 +2,10 @@
 
 Importable by name (``test_suite_fakes``) from joblib and Dask worker processes and
 from the subprocess of the SIGKILL test. Each is a real predictor of the protocol
-(they pass :func:`dvbase.checks.check_predictor`, see test_suite.py), seeded through
-``random_state`` so that the seed visibly changes the metrics.
+(they pass the conformance checks of :mod:`dvbase.checks`, see test_suite.py), seeded
+through ``random_state`` so that the seed visibly changes the metrics. Like every family,
+they implement only the underscored methods (the base class checks the input), and the
+registry reads their tasks from the class.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from sklearn.utils.validation import check_is_fitted
 from benchmarks import registry
 from benchmarks.registry import MethodSpec
 from dvbase.forecast import (JointPredictor, StateEstimator, StateForecast, StatePredictor, TrajectoryForecast,
-                             TrajectoryPredictor, check_horizon)
+                             TrajectoryPredictor)
 from dvbase.reference import state_frequencies
 
 
@@ -43,9 +45,7 @@ class NoisyVelocity(TrajectoryPredictor):
         self.step_std_ = np.maximum(steps.std(axis=0), 1e-3)
         return self
 
-    def predict_trajectory(self, windows, horizon):
-        check_is_fitted(self)
-        h = check_horizon(horizon)
+    def _predict_trajectory(self, windows, h):
         tg = np.asarray(windows.targets, dtype=np.float64)
         v = tg[:, -1] - tg[:, -2]
         k = np.arange(1, h + 1)[None, :, None]
@@ -76,9 +76,7 @@ class CountingPrior(StatePredictor):
         self.state_names_ = tuple(train.state_names)
         return self
 
-    def predict_states(self, windows, horizon):
-        check_is_fitted(self)
-        h = check_horizon(horizon)
+    def _predict_states(self, windows, h):
         return StateForecast(np.broadcast_to(self.prior_, (len(windows), h, len(self.prior_))).copy(),
                              self.state_names_)
 
@@ -126,14 +124,11 @@ class JointFake(JointPredictor):
         self.state_names_ = tuple(train.state_names)
         return self
 
-    def predict_trajectory(self, windows, horizon):
-        check_is_fitted(self)
-        fc = self.traj_.predict_trajectory(windows, horizon)
+    def _predict_trajectory(self, windows, h):
+        fc = self.traj_.predict_trajectory(windows, h)
         return TrajectoryForecast(fc.mean, None, fc.target_names)
 
-    def predict_states(self, windows, horizon):
-        check_is_fitted(self)
-        h = check_horizon(horizon)
+    def _predict_states(self, windows, h):
         b = self.est_._beliefs(_speed(np.asarray(windows.kinematics)[:, -1]))
         return StateForecast(np.repeat(b[:, None, :], h, axis=1), self.state_names_)
 
@@ -150,24 +145,20 @@ class FailingFor(TrajectoryPredictor):
         self.target_names_ = tuple(train.target_names)
         return self
 
-    def predict_trajectory(self, windows, horizon):
-        check_is_fitted(self)
-        h = check_horizon(horizon)
+    def _predict_trajectory(self, windows, h):
         last = np.asarray(windows.targets[:, -1], dtype=np.float64)
         return TrajectoryForecast(np.repeat(last[:, None], h, axis=1), None, self.target_names_)
 
 
 FAKES = (
     MethodSpec("fake-cv", NoisyVelocity, "constant velocity plus a seeded bias, with covariance",
-               tasks=("trajectory",), presets={"quick": {"bias_mm": 0.2}, "paper": {"bias_mm": 0.1}}),
-    MethodSpec("fake-slow", NoisyVelocity, "fake-cv that sleeps in fit", tasks=("trajectory",),
+               presets={"quick": {"bias_mm": 0.2}, "paper": {"bias_mm": 0.1}}),
+    MethodSpec("fake-slow", NoisyVelocity, "fake-cv that sleeps in fit",
                presets={"quick": {"delay_s": 0.25}, "paper": {"delay_s": 0.25}}),
-    MethodSpec("fake-prior", CountingPrior, "seeded tilted prior that counts its fits", tasks=("state",)),
-    MethodSpec("fake-est", SpeedEstimator, "state from the current speed", tasks=("estimate",)),
-    MethodSpec("fake-joint", JointFake, "both tasks", tasks=("trajectory", "state")),
-    MethodSpec("fake-fail", FailingFor, "fails on the fold of user C", tasks=("trajectory",)),
-    MethodSpec("fake-oracle", CountingPrior, "ORACLE-marked prior (for the report's oracle handling)",
-               tasks=("state",), oracle=True),
+    MethodSpec("fake-prior", CountingPrior, "seeded tilted prior that counts its fits"),
+    MethodSpec("fake-est", SpeedEstimator, "state from the current speed"),
+    MethodSpec("fake-joint", JointFake, "both tasks"),
+    MethodSpec("fake-fail", FailingFor, "fails on the fold of user C"),
 )
 
 

@@ -38,25 +38,25 @@ def _presets(variant: str, modalities=None, vision: bool = True) -> dict:
 register(MethodSpec(
     "davincinet-kin", DaVinciNetPredictor,
     "daVinciNet on kinematics only: trajectory and state decoders on H_kin, history from Fusion-K",
-    tasks=("trajectory", "state"), presets=_presets("kin", ("kinematics",), vision=False)))
+    presets=_presets("kin", ("kinematics",), vision=False)))
 register(MethodSpec(
     "davincinet-scene", DaVinciNetPredictor,
     "daVinciNet trajectory decoder on {H_scene, H_kin}",
-    tasks=("trajectory",), needs=("video",), presets=_presets("scene")))
+    needs=("video",), presets=_presets("scene")))
 register(MethodSpec(
     "davincinet", DaVinciNetPredictor,
     "full daVinciNet: both decoders on Q = {H_scene, H_RoI, H_kin}, state history from Fusion-KVE",
-    tasks=("trajectory", "state"), needs=("video",), presets=_presets("full", KVE)))
+    needs=("video",), presets=_presets("full", KVE)))
 register(MethodSpec(
     "davincinet-state-q", DaVinciNetPredictor,
     "daVinciNet state decoder on Q only (no estimator history)",
-    tasks=("state",), needs=("video",), presets=_presets("state-q")))
+    needs=("video",), presets=_presets("state-q")))
 register(MethodSpec(
     "davincinet-state-est", DaVinciNetPredictor,
     "daVinciNet state decoder on the Fusion-KVE history only (no Q)",
-    tasks=("state",), needs=("video",), presets=_presets("state-est", KVE)))
+    needs=("video",), presets=_presets("state-est", KVE)))
 register(MethodSpec(
     "fusion-kve", FusionKVE,
     "Fusion-KVE causal state estimator (kinematics, vision, events; KV without events)",
-    tasks=("estimate",), needs=("video",),
+    needs=("video",),
     presets={"quick": dict(QUICK_ESTIMATOR), "paper": {**PAPER_ESTIMATOR, **PAPER_VISION}}))

@@ -2,7 +2,7 @@
 
 Every one is tuned per LOUO fold on the fold's training users (MAE at 1 s by
 default, see :mod:`dvbase.kalman.tuning`) and filters each observation window
-afresh (``mode="window"``, like the learned models). ``paper`` tunes on denser
+afresh (``filtering="window"``, like the learned models). ``paper`` tunes on denser
 tuning windows.
 """
 
@@ -17,14 +17,14 @@ def _presets(**params):
 
 register(MethodSpec(
     "kf-cv", KalmanPredictor, "Kalman filter, constant velocity per axis, noise tuned on training users",
-    tasks=("trajectory",), presets=_presets(model="cv")))
+    presets=_presets(model="cv")))
 register(MethodSpec(
     "kf-ca", KalmanPredictor, "Kalman filter, constant acceleration per axis, noise tuned on training users",
-    tasks=("trajectory",), presets=_presets(model="ca")))
+    presets=_presets(model="ca")))
 register(MethodSpec(
     "kf-singer", KalmanPredictor,
     "Kalman filter, Singer / damped (Ornstein-Uhlenbeck) velocity per axis, noise tuned on training users",
-    tasks=("trajectory",), presets=_presets(model="singer")))
+    presets=_presets(model="singer")))
 register(MethodSpec(
     "kf-imm", IMMPredictor, "IMM of hold, CV and CA filters per axis, noise and switching tuned on training users",
-    tasks=("trajectory",), presets={"quick": {}, "paper": {"tune_stride": 10}}))
+    presets={"quick": {}, "paper": {"tune_stride": 10}}))

@@ -5,12 +5,9 @@ from dvbase.reference import HoldPredictor, PersistOraclePredictor, PriorPredict
 from ..registry import MethodSpec, register
 
 register(MethodSpec(
-    "hold", HoldPredictor, "last observed position, zero velocity (no covariance)",
-    tasks=("trajectory",)))
+    "hold", HoldPredictor, "last observed position, zero velocity (no covariance)"))
 register(MethodSpec(
-    "prior", PriorPredictor, "training-set state frequencies at every step",
-    tasks=("state",)))
+    "prior", PriorPredictor, "training-set state frequencies at every step"))
 register(MethodSpec(
     "persist-oracle", PersistOraclePredictor,
-    "ORACLE: the true state of the last observed frame persists",
-    tasks=("state",), oracle=True))
+    "ORACLE: the true state of the last observed frame persists"))

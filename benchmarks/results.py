@@ -1,0 +1,174 @@
+"""The results folder: where a run's files go, how they are written and read back.
+
+One module for the folder's layout and file formats, shared by the harness
+(:mod:`benchmarks.suite`, which writes), the report (:mod:`benchmarks.report`) and the
+figures (:mod:`benchmarks.figures`), which read it. It imports no other module of
+:mod:`benchmarks`, so any of them can import it at the top::
+
+    OUT/jobs/<method>/<fold>.csv     metric rows of one job (its presence marks the job done)
+    OUT/jobs/<method>/<fold>.json    timings, cache hit or miss, host
+    OUT/samples/<method>/<fold>.npz  sample predictions for the figures
+    OUT/metrics.csv                  sorted union of the job rows, METRIC_COLUMNS
+
+With ``--seeds``, a method trained once per seed has one job per (fold, seed), whose
+files are ``<fold>@seed<k>.csv`` (``.json``, ``.npz``), and every row of the run has a
+:data:`SEED_COLUMN` after ``fold`` (:data:`SEEDED_METRIC_COLUMNS`), empty for the
+methods that ran once. Without ``--seeds`` nothing of this appears.
+
+Every write is atomic (:func:`atomic_write_bytes`): a reader sees the old file or
+the new one, never a part, so a run killed at any point leaves no half-written
+file behind, only temporary ones that :func:`clean_partial` removes.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import os
+import re
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+METRIC_COLUMNS = ("dataset", "method", "task", "fold", "horizon_step", "horizon_s", "variable",
+                  "metric", "value", "n")
+SEED_COLUMN = "seed"
+"""The column a run with ``--seeds`` adds: the job's ``random_state``, empty for a method run once."""
+SEEDED_METRIC_COLUMNS = METRIC_COLUMNS[:4] + (SEED_COLUMN,) + METRIC_COLUMNS[4:]
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write a file so that readers see the old or the new content, never a part.
+
+    Parameters
+    ----------
+    path : Path
+    data : bytes
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """:func:`atomic_write_bytes` of UTF-8 text.
+
+    Parameters
+    ----------
+    path : Path
+    text : str
+    """
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def metrics_csv_text(rows: list[dict], seeded: bool = False) -> str:
+    """Rows as CSV text; floats as ``repr`` (exact round trip).
+
+    Parameters
+    ----------
+    rows : list of dict
+    seeded : bool, default False
+        Write :data:`SEEDED_METRIC_COLUMNS` (a run with ``--seeds``; a row without a
+        seed gets an empty one) instead of :data:`METRIC_COLUMNS`.
+    """
+    columns = SEEDED_METRIC_COLUMNS if seeded else METRIC_COLUMNS
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(columns)
+    for r in rows:
+        if seeded:
+            r = {**r, SEED_COLUMN: "" if r.get(SEED_COLUMN) is None else int(r[SEED_COLUMN])}
+        w.writerow([repr(float(r[c])) if isinstance(r[c], (float, np.floating)) else r[c]
+                    for c in columns])
+    return buf.getvalue()
+
+
+def read_metrics(path) -> list[dict]:
+    """Rows of a ``metrics.csv`` (or a job file) with numbers parsed (an empty seed as None)."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        r["horizon_step"] = int(r["horizon_step"])
+        r["n"] = int(r["n"])
+        for c in ("horizon_s", "value"):
+            r[c] = float(r[c])
+        if SEED_COLUMN in r:
+            r[SEED_COLUMN] = int(r[SEED_COLUMN]) if r[SEED_COLUMN] != "" else None
+    return rows
+
+
+def sort_key(r):
+    """The order of ``metrics.csv`` rows: method, task, fold, seed (if any), step, variable, metric."""
+    seed = r.get(SEED_COLUMN)
+    return (r["method"], r["task"], r["fold"], -1 if seed is None else int(seed), r["horizon_step"],
+            r["variable"], r["metric"])
+
+
+def safe_name(name: str) -> str:
+    """A file name for a method or user: itself when harmless, else a slug plus a hash."""
+    name = str(name)
+    if re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", name):
+        return name
+    slug = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._") or "x"
+    return f"{slug}-{hashlib.sha1(name.encode()).hexdigest()[:8]}"
+
+
+def job_paths(out: Path, method: str, fold: str, seed: int | None = None) -> dict:
+    """Where a job's files go: ``{"csv", "json", "sample"}`` paths under ``out``.
+
+    Parameters
+    ----------
+    out : Path
+        The results folder.
+    method, fold : str
+    seed : int, optional
+        The job's seed, for a method run once per seed: the files are
+        ``<fold>@seed<k>.*`` (``@`` is in no :func:`safe_name`, so no fold's name
+        collides with them).
+    """
+    m, f = safe_name(method), safe_name(fold)
+    if seed is not None:
+        f = f"{f}@seed{int(seed)}"
+    return {"csv": out / "jobs" / m / f"{f}.csv", "json": out / "jobs" / m / f"{f}.json",
+            "sample": out / "samples" / m / f"{f}.npz"}
+
+
+def collect_rows(out: Path, jobs) -> list[dict]:
+    """Every finished job's rows, sorted (what ``metrics.csv`` holds).
+
+    Parameters
+    ----------
+    out : Path
+        The results folder.
+    jobs : list of Job
+    """
+    rows = []
+    for job in jobs:
+        path = job_paths(out, job.method, job.fold, job.seed)["csv"]
+        if path.exists():
+            rows += read_metrics(path)
+    return sorted(rows, key=sort_key)
+
+
+def clean_partial(out: Path) -> None:
+    """Remove temporary files of atomic writes that a killed run left behind."""
+    for sub in ("", "jobs", "samples", "tables", "figures"):
+        root = out / sub
+        if root.is_dir():
+            for p in list(root.glob(".*.tmp")) + list(root.glob("*/.*.tmp")):
+                try:
+                    p.unlink()
+                except OSError:
+                    pass
