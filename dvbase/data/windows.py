@@ -183,10 +183,9 @@ class Windows:
                 raise KeyError(f"trial {tr.trial_id} has no features {name!r}; it has {sorted(tr.features)}")
             sample = tr.features[name]
         out = np.empty((len(self), self.t_obs) + sample.shape[1:], dtype=sample.dtype)
-        steps = np.arange(-self.t_obs + 1, 1)
         for k in np.unique(self.trial_index):
             sel = np.flatnonzero(self.trial_index == k)
-            rows = self.t[sel, None] + steps
+            rows = self.t[sel, None] + self.observed_steps
             out[sel] = np.asarray(self.trials[int(k)].features[name][rows.ravel()]).reshape(
                 (len(sel), self.t_obs) + sample.shape[1:])
         return out

@@ -18,8 +18,9 @@ What the filter runs over (``filtering=``; not to be confused with an IMM's moti
 - ``"window"`` (default): the filter sees only each window's ``t_obs`` observed
   rows, like the learned models, and starts afresh in every window.
 - ``"stream"``: the filter runs over the trial's whole past up to the window's
-  last observed row (``windows.by_trial()``), as a deployed filter would; a trial
-  is filtered once for all its windows. Its state has converged, so it knows more
+  last observed row (a trial of the causal windows the base class hands over ends
+  at its last window's row), as a deployed filter would; a trial is filtered once
+  for all its windows. Its state has converged, so it knows more
   about the current velocity than a 2 s window can tell.
 
 Both see no row after the window's last observed one. The input checks (fitted,
@@ -116,17 +117,15 @@ class _FilterPredictor(TrajectoryPredictor):
         return tuning.forecast_scale(mean - arrays["Y"], var)
 
     def _predict_arrays(self, windows):
-        """The windows as series: observed Z (N r, T), or for stream mode each
-        trial's past (``windows.by_trial()``) with every (window, axis)'s row and time."""
+        """The (causal) windows as series: observed Z (N r, T), or for stream mode
+        each trial's past, which is what a trial of causal windows holds
+        (:meth:`~dvbase.data.Windows.causal`), with every (window, axis)'s row and time."""
         if self.filtering == "window":
             return {"Z": to_series(windows.targets, self.axis_scale_)}
         r = len(self.axis_scale_)
-        trials, remap = [], np.empty(len(windows), dtype=np.int64)
-        for j, (sel, past) in enumerate(windows.by_trial()):
-            trials.append(past)
-            remap[sel] = j
-        return {"z": _stream_series(trials, self.axis_scale_),
-                "series": (remap[:, None] * r + np.arange(r)).ravel(), "t": np.repeat(windows.t, r)}
+        return {"z": _stream_series(list(windows.trials), self.axis_scale_),
+                "series": (windows.trial_index[:, None] * r + np.arange(r)).ravel(),
+                "t": np.repeat(windows.t, r)}
 
     @single_blas_thread
     def _predict_trajectory(self, windows, H) -> TrajectoryForecast:
