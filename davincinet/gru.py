@@ -31,6 +31,7 @@ from torch import nn
 from dvbase.data import make_windows
 from dvbase.forecast import JointPredictor, StateForecast, TrajectoryForecast
 
+from .base import float64_copy
 from .inputs import Standardizer
 from .training import fit_module, limit_threads, seed_torch, shuffled_batches, split_seed, state_loss
 
@@ -132,6 +133,8 @@ class GRUPredictor(JointPredictor):
     progress : bool, default False
     """
 
+    seeded = True  # initialisation, batch order and dropout come from random_state
+
     def __init__(self, t_obs: int = 20, horizon: int = 20, hidden: int = 64, dropout: float = 0.2,
                  lr: float = 1e-3, weight_decay: float = 1e-4, epochs: int = 40, patience: int = 6,
                  batch_size: int = 256, train_stride: int = 1, state_weight: float = 0.1, base: str = "hold",
@@ -153,15 +156,15 @@ class GRUPredictor(JointPredictor):
         x = window_inputs(windows.targets, windows.kinematics)
         return self.scaler_(x.reshape(-1, x.shape[2])).reshape(x.shape)
 
-    def _tensors(self, windows, with_truth: bool) -> dict:
-        x = self._inputs(windows)
-        out = {"x": torch.as_tensor(x, dtype=torch.float32)}
-        if with_truth:
-            base = self._base_mean(windows, self.horizon)
-            y = (np.asarray(windows.future_targets, dtype=np.float64) - base) / self.scale_
-            out["y"] = torch.as_tensor(y, dtype=torch.float32)
-            out["s"] = torch.as_tensor(np.array(windows.future_states), dtype=torch.long)
-        return out
+    def _displacements(self, windows) -> np.ndarray:
+        """Training targets: the true future minus the base forecast, shape (N, horizon, r), mm."""
+        return np.asarray(windows.future_targets, dtype=np.float64) - self._base_mean(windows, self.horizon)
+
+    def _tensors(self, windows, disp: np.ndarray) -> dict:
+        """float32 inputs ``x``, targets ``y`` (``disp`` in units of the scale) and future states ``s``."""
+        return {"x": torch.as_tensor(self._inputs(windows), dtype=torch.float32),
+                "y": torch.as_tensor(disp / self.scale_, dtype=torch.float32),
+                "s": torch.as_tensor(np.array(windows.future_states), dtype=torch.long)}
 
     # ------------------------------------------------------------------ fit
     def fit(self, train, valid=None):
@@ -189,11 +192,11 @@ class GRUPredictor(JointPredictor):
             raise ValueError(f"{train.name}: no training windows of {self.t_obs} + {self.horizon} rows")
         x = window_inputs(w.targets, w.kinematics)
         self.scaler_ = Standardizer.fit(x.reshape(-1, x.shape[2]))
-        disp = np.asarray(w.future_targets, dtype=np.float64) - self._base_mean(w, self.horizon)
+        disp = self._displacements(w)  # the base forecast of every training window, computed once
         self.scale_ = float(np.mean(np.abs(disp))) or 1.0  # one mm scale keeps the L1 in mm ratios
-        data = self._tensors(w, with_truth=True)
+        data = self._tensors(w, disp)
         vw = make_windows(valid if valid is not None and len(valid) else train, self.t_obs, self.horizon)
-        vdata = self._tensors(vw, with_truth=True)
+        vdata = self._tensors(vw, self._displacements(vw))
         step = int(np.clip(round(self.select_s * train.rate_hz), 1, self.horizon)) - 1
 
         seed_torch(split_seed(self.random_state, "gru"))
@@ -226,7 +229,7 @@ class GRUPredictor(JointPredictor):
                 net.traj.bias.zero_()
             self.history_.best_epoch = 0
         self.valid_mae0_ = mae0 * self.scale_
-        self.net_ = net.double().eval()  # float64 inference: forecasts do not depend on the batch
+        self.net_ = float64_copy(net)  # float64 inference: forecasts do not depend on the batch
         return self
 
     # ------------------------------------------------------------------ predict
