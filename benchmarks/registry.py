@@ -58,26 +58,20 @@ class MethodSpec:
     def per_seed(self) -> bool:
         """Whether ``--seeds`` runs the method once per seed, with ``random_state`` set to each.
 
-        The spec's ``seeded`` when it is given; else the predictor class's own
-        ``seeded`` attribute when it has one; else True for a learned predictor whose
-        fit depends on its seed: one with a ``random_state`` hyperparameter whose class
-        comes from :mod:`davincinet` (torch initialisation, batch order, dropout). The
-        classical predictors run once: their fits are deterministic (the Markov and
-        HMM ones use ``random_state`` only to draw a held-out user when ``fit`` is
-        given no validation user, which the suite always gives, or to start an
-        ``n_mix > 1`` mixture).
+        The spec's ``seeded`` when it is given, else the predictor's own ``seeded``
+        (:class:`~dvbase.forecast.Predictor`): True for the learned predictors
+        (daVinciNet, Fusion-KVE, gru), whose fits depend on their seed. The classical
+        predictors run once: their fits are deterministic (the Markov and HMM ones
+        use ``random_state`` only to draw a held-out user when ``fit`` is given no
+        validation user, which the suite always gives, or to start an ``n_mix > 1``
+        mixture).
         """
         if self.seeded is not None:
             return bool(self.seeded)
-        value = getattr(self.factory, "seeded", None)
-        if isinstance(value, bool):
-            return value
         try:
-            pred = self.make("quick")
-            has = "random_state" in pred.get_params(deep=False)
+            return bool(self._predictor_attribute("seeded", bool, False))
         except Exception:  # a broken method: its jobs fail (and are recorded) once
             return False
-        return has and type(pred).__module__.split(".")[0] == "davincinet"
 
     @property
     def tasks(self) -> tuple:

@@ -214,6 +214,7 @@ class TorchPredictor:
     inference copies, rebuilt on demand) out of a pickle.
     """
 
+    seeded = True  # initialisation, batch order and dropout come from random_state
     _float64_copies: tuple = ()
 
     def __getstate__(self):

@@ -186,10 +186,15 @@ class Predictor(BaseEstimator):
         Which of ``"trajectory"``, ``"state"``, ``"estimate"`` it implements.
     oracle : bool
         True when it reads ground-truth labels of the observed window.
+    seeded : bool
+        True when what ``fit`` learns depends on ``random_state`` (a learned model:
+        initialisation, batch order, dropout), so that results rest on several seeds;
+        the suite's ``--seeds`` runs such a predictor once per seed.
     """
 
     tasks: tuple = ()
     oracle: bool = False
+    seeded: bool = False
 
     def fit(self, train, valid=None):  # pragma: no cover - interface
         """Learn from the training users of one fold.
