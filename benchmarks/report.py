@@ -183,10 +183,15 @@ def tex_cell(c: dict | None) -> str:
     return f"{mean}$\\pm${std}"
 
 
+def _count(n: int, noun: str) -> str:
+    """``"1 seed"``, ``"3 seeds"``."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 def _label(manifest: dict, method: str) -> str:
     n = len(manifest.get("method_info", {}).get(method, {}).get("seeds") or ())
     return (method + (" (oracle)" if is_oracle(manifest, method) and "oracle" not in method else "")
-            + (f" ({n} seed{'s' if n != 1 else ''})" if n else ""))
+            + (f" ({_count(n, 'seed')})" if n else ""))
 
 
 def _var_tex(v: str) -> str:
@@ -367,7 +372,7 @@ def _seeds_lines(manifest: dict) -> list[str]:
     info = manifest.get("method_info", {})
     seeded = [m for m in manifest.get("methods", []) if info.get(m, {}).get("seeds")]
     once = [m for m in manifest.get("methods", []) if m not in seeded]
-    text = (f"- {len(seeds)} seed{'s' if len(seeds) != 1 else ''} ({', '.join(str(s) for s in seeds)}): "
+    text = (f"- {_count(len(seeds), 'seed')} ({', '.join(str(s) for s in seeds)}): "
             + (", ".join(f"`{m}`" for m in seeded) + " trained once per seed (its random_state)"
                if seeded else "no method here is trained per seed"))
     if once:

@@ -205,7 +205,8 @@ def summarize(rows: list[dict], *, oracles=(), seed: int = 0, n_resamples: int =
                       "variable": k[3], "metric": k[4], "mean": float(v.mean()),
                       "std": float(v.std(ddof=1)) if len(v) > 1 else float("nan"),
                       "ci_low": float(low[i]), "ci_high": float(high[i]), "n_folds": len(v),
-                      "n_seeds": n_seeds, "std_seeds": std_seeds, "oracle": k[0] in oracles, "better": better(k[4]) or "", "best": False,
+                      "n_seeds": n_seeds, "std_seeds": std_seeds, "oracle": k[0] in oracles,
+                      "better": better(k[4]) or "", "best": False,
                       "best_method": "", "p_vs_best": float("nan")}
     columns: dict = defaultdict(list)
     for k in keys:

@@ -269,10 +269,11 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
         spec = registry.get(name)
         # a learned method runs once per seed of --seeds, the others once (seed None)
         seeds = list(config.seeds) if config.seeds is not None and spec.per_seed else [None]
-        params = _suite_params(spec, config, parallel, progress, seed=seeds[0])
+        params_of = {s: _suite_params(spec, config, parallel, progress, seed=s) for s in seeds}
+        keyed_of = {s: {k: v for k, v in p.items() if k not in IGNORED_PARAMS} for s, p in params_of.items()}
+        params, keyed = params_of[seeds[0]], keyed_of[seeds[0]]  # what the manifest shows
         code = code_fingerprint(spec.factory)
         factory_name = f"{spec.factory.__module__}.{getattr(spec.factory, '__qualname__', spec.factory)}"
-        keyed = {k: v for k, v in params.items() if k not in IGNORED_PARAMS}
         try:  # every hyperparameter, defaults included, for the manifest
             resolved = spec.factory(**params).get_params(deep=False)
         except Exception:
@@ -287,18 +288,15 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
         if seeds[0] is not None:
             info[name]["seeds"] = seeds
         for seed in seeds:
-            if seed is not None:
-                params = _suite_params(spec, config, parallel, progress, seed=seed)
-                keyed = {k: v for k, v in params.items() if k not in IGNORED_PARAMS}
             for fold in folds:
                 # the seed is in the key through params["random_state"]: the same fit as an
                 # unseeded run whose --seed is this seed, so a shared cache serves both
-                key = cache_key({"dataset": fp, "method": name, "factory": factory_name, "params": keyed,
-                                 "train": [t.trial_id for t in fold.train],
+                key = cache_key({"dataset": fp, "method": name, "factory": factory_name,
+                                 "params": keyed_of[seed], "train": [t.trial_id for t in fold.train],
                                  "valid": [t.trial_id for t in fold.valid] if fold.valid is not None else None,
                                  "code": code})
-                jobs.append(Job(name, fold.test_user, spec.factory, params, key, trials.name, config.t_obs,
-                                tuple(config.horizons), code, seed))
+                jobs.append(Job(name, fold.test_user, spec.factory, params_of[seed], key, trials.name,
+                                config.t_obs, tuple(config.horizons), code, seed))
 
     resume_key = {"dataset_fingerprint": fp, "methods": methods, "folds": [f.test_user for f in folds],
                   "method_params": {m: info[m]["params"] for m in methods},
