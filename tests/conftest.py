@@ -44,5 +44,15 @@ def synthetic_4users():
 
 
 @pytest.fixture
+def small_config(tmp_path):
+    """Path of a TOML config of the suite tests' small synthetic set (``test_suite_fakes.SMALL_CONFIG``)."""
+    from test_suite_fakes import SMALL_CONFIG
+
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL_CONFIG)
+    return str(path)
+
+
+@pytest.fixture
 def rng():
     return np.random.default_rng(0)

@@ -13,28 +13,12 @@ from benchmarks.registry import MethodSpec
 from benchmarks.results import read_metrics
 from benchmarks.suite import plan_run
 from dvbase.checks import parametrize_with_checks
-from test_suite_fakes import (CountingPrior, JointFake, NoisyVelocity, SpeedEstimator, fake_methods)
-
-SMALL = """
-[synthetic]
-n_users = 4
-trials_per_user = 1
-cycles = [1, 2]
-video = false
-"""
-
+from test_suite_fakes import SMALL_CONFIG, CountingPrior, JointFake, NoisyVelocity, SpeedEstimator, fake_methods
 
 @pytest.fixture
 def fakes():
     with fake_methods():
         yield
-
-
-@pytest.fixture
-def small_config(tmp_path):
-    path = tmp_path / "small.toml"
-    path.write_text(SMALL)
-    return str(path)
 
 
 def run_cli(config, out, *extra, methods=("fake-cv", "fake-prior"), report=False):
@@ -114,10 +98,10 @@ def test_plan_checks_folds_inputs_horizons_and_params(small_config, tmp_path, fa
     finally:
         registry._REGISTRY.pop("fake-video")
     f = tmp_path / "p.toml"
-    f.write_text(SMALL + "\n[method_params.fake-cv]\nbias = 1.0\n")
+    f.write_text(SMALL_CONFIG + "\n[method_params.fake-cv]\nbias = 1.0\n")
     with pytest.raises(ConfigError, match=r"method 'fake-cv' has no hyperparameter\(s\) \['bias'\]; it has: bias_mm"):
         plan_run(resolve_config({**base, "methods": ["fake-cv"]}, str(f)))
-    f.write_text(SMALL + "cycles_typo = 1\n")
+    f.write_text(SMALL_CONFIG + "cycles_typo = 1\n")
     with pytest.raises(ConfigError, match=r"unknown \[synthetic\] option\(s\) \['cycles_typo'\]"):
         plan_run(resolve_config(base, str(f)))
     assert not (tmp_path / "o").exists()
@@ -125,7 +109,7 @@ def test_plan_checks_folds_inputs_horizons_and_params(small_config, tmp_path, fa
 
 def test_plan_sets_seed_preset_params_and_overrides(small_config, tmp_path, fakes):
     f = tmp_path / "p.toml"
-    f.write_text(SMALL + "\n[method_params.fake-slow]\ndelay_s = 0.0\n")
+    f.write_text(SMALL_CONFIG + "\n[method_params.fake-slow]\ndelay_s = 0.0\n")
     plan = plan_run(resolve_config({"out": str(tmp_path / "o"), "seed": 7, "preset": "paper",
                                     "methods": ["fake-cv", "fake-slow", "fake-fail"]}, str(f)))
     params = {j.method: j.params for j in plan.jobs}
@@ -244,7 +228,7 @@ def test_model_cache_hit_skips_fit(small_config, tmp_path, fakes):
     assert (tmp_path / "a" / "metrics.csv").read_bytes() == (tmp_path / "b" / "metrics.csv").read_bytes()
     # another hyperparameter, another model
     f = tmp_path / "alpha.toml"
-    f.write_text(SMALL + "\n[method_params.fake-prior]\nalpha = 3.0\n")
+    f.write_text(SMALL_CONFIG + "\n[method_params.fake-prior]\nalpha = 3.0\n")
     assert main(["run", "-q", "--config", str(f), "--horizons", "1-10", "--out", str(tmp_path / "c"),
                  "--methods", "fake-prior", "--cache-dir", str(cache), "--no-report"]) == 0
     assert CountingPrior.fits == 8

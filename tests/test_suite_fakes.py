@@ -22,6 +22,15 @@ from dvbase.forecast import (JointPredictor, StateEstimator, StateForecast, Stat
                              TrajectoryPredictor)
 from dvbase.reference import state_frequencies
 
+SMALL_CONFIG = """
+[synthetic]
+n_users = 4
+trials_per_user = 1
+cycles = [1, 2]
+video = false
+"""
+"""The suite tests' small synthetic set (4 users B-E, 1 trial each, no video) as a TOML config."""
+
 
 class NoisyVelocity(TrajectoryPredictor):
     """Constant velocity from the last two observed rows, plus a bias drawn in ``fit``.

@@ -18,16 +18,7 @@ from benchmarks.report import CELL_COLUMNS, SEED_CELL_COLUMNS
 from benchmarks.results import METRIC_COLUMNS, SEEDED_METRIC_COLUMNS, read_metrics
 from benchmarks.stats import summarize
 from benchmarks.suite import plan_run
-from test_suite_fakes import NoisyVelocity, fake_methods
-
-SMALL = """
-[synthetic]
-n_users = 4
-trials_per_user = 1
-cycles = [1, 2]
-video = false
-"""
-
+from test_suite_fakes import SMALL_CONFIG, NoisyVelocity, fake_methods
 
 class LearnedFake(NoisyVelocity):
     """A "learned" fake: its seed draws the bias; counts its fits; can stop the run or fail on a seed."""
@@ -46,7 +37,7 @@ class LearnedFake(NoisyVelocity):
         LearnedFake.fits.append((held_out, self.random_state))
         return super().fit(train, valid)
 
-    all_users = tuple("BCDE")  # the users of the SMALL synthetic set
+    all_users = tuple("BCDE")  # the users of the SMALL_CONFIG synthetic set
 
 
 SPECS = (MethodSpec("fake-learned", LearnedFake, "a learned fake, trained per seed", seeded=True),)
@@ -65,13 +56,6 @@ def fakes():
                 registry._REGISTRY.pop(spec.name, None)
 
 
-@pytest.fixture
-def small_config(tmp_path):
-    path = tmp_path / "small.toml"
-    path.write_text(SMALL)
-    return str(path)
-
-
 def run(config, out, *extra, methods=("fake-learned", "fake-cv"), report=True):
     return main(["run", "-q", "--config", config, "--horizons", "1-5", "--folds", "B,C", "--out", str(out),
                  "--methods", *methods, *extra] + ([] if report else ["--no-report"]))
@@ -87,7 +71,7 @@ def test_which_methods_run_per_seed():
     assert all(per_seed[m] for m in ("gru", "gru-kf", "davincinet-kin", "davincinet", "fusion-kve"))
     # deterministic fits: their random_state (the Markov / HMM ones) does not change them in the suite
     assert not any(per_seed[m] for m in ("hold", "kf-cv", "kf-singer", "kf-imm", "markov", "hmm", "hmm-filter"))
-    assert MethodSpec("x", NoisyVelocity, "has random_state, not torch").per_seed is False
+    assert MethodSpec("x", NoisyVelocity, "has random_state, not seeded").per_seed is False
     assert MethodSpec("x", NoisyVelocity, "declared", seeded=True).per_seed is True
 
 
@@ -260,7 +244,7 @@ def test_bad_seeds_in_a_config_file(toml, match, tmp_path, capsys):
 
 def test_seeds_and_a_random_state_override_conflict(fakes, small_config, tmp_path, capsys):
     f = tmp_path / "c.toml"
-    f.write_text(SMALL + "\n[method_params.fake-learned]\nrandom_state = 5\n")
+    f.write_text(SMALL_CONFIG + "\n[method_params.fake-learned]\nrandom_state = 5\n")
     assert main(["run", "-q", "--config", str(f), "--methods", "fake-learned", "--seeds", "0,1",
                  "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err.strip()
@@ -290,7 +274,7 @@ def test_stats_average_seeds_per_fold_before_the_ci_and_the_test():
 
 def test_gru_with_tiny_settings_runs_once_per_seed(tmp_path):
     f = tmp_path / "c.toml"
-    f.write_text("t_obs = 10\nseeds = [0, 1]\n" + SMALL + "\n[method_params.gru]\n"
+    f.write_text("t_obs = 10\nseeds = [0, 1]\n" + SMALL_CONFIG + "\n[method_params.gru]\n"
                  "hidden = 8\nepochs = 1\ntrain_stride = 4\n")
     out = tmp_path / "g"
     assert main(["run", "-q", "--config", str(f), "--methods", "hold", "gru", "--folds", "B", "--horizons", "1-5",
