@@ -9,7 +9,10 @@ and :class:`~davincinet.fusion.FusionKVE`. It holds what both do the same way:
   that trials have the video they need (:func:`check_video`);
 - float64 copies of the trained modules for inference (:func:`float64_copy`), which
   are rebuilt on demand and so left out of a pickle (``__getstate__``);
-- Gaussian input noise while training (:func:`add_input_noise`).
+- Gaussian input noise while training (:func:`add_input_noise`);
+- the classical forecast a net learns to correct (:func:`make_base`, the
+  ``base=`` parameter of :class:`~davincinet.gru.GRUPredictor` and
+  :class:`~davincinet.predictors.DaVinciNetPredictor`).
 
 :class:`FitMemory` is what their ``memory=`` parameter takes, in the role of
 scikit-learn's ``Pipeline(memory=...)``: a Fusion-KVE fit with the same
@@ -30,6 +33,9 @@ from .training import seed_torch, split_seed
 
 MEMO_SIZE = 32
 """Fits a :class:`FitMemory` keeps by default."""
+
+BASES = ("hold", "kf-cv", "kf-ca", "kf-singer")
+"""Names a ``base=`` parameter takes: the trajectory forecasters of :mod:`dvbase` a net corrects."""
 
 SHARED = "shared"
 """The ``memory`` value naming the process-wide :data:`SHARED_MEMORY` (the default)."""
@@ -165,6 +171,91 @@ def float64_copy(module: torch.nn.Module, device=None) -> torch.nn.Module:
     if device is not None:
         m = m.to(device)
     return m.eval()
+
+
+def make_base(base):
+    """The unfitted classical forecaster a ``base=`` parameter names.
+
+    A net with a base predicts the correction to the base's forecast (fit on the
+    same training users), starting at zero so that the untrained net returns the
+    base forecast exactly.
+
+    Parameters
+    ----------
+    base : str, Predictor or None
+        One of :data:`BASES` (``hold``: the last position; ``kf-*``: the Kalman
+        filter of that motion model, noise tuned on the training users), a
+        :class:`~dvbase.forecast.Predictor` that makes trajectory forecasts (cloned),
+        or None (no base).
+
+    Returns
+    -------
+    Predictor or None
+
+    Raises
+    ------
+    ValueError
+        An unknown name, or a predictor without trajectory forecasts.
+    """
+    from sklearn.base import clone
+
+    from dvbase.forecast import TRAJECTORY
+
+    if base is None:
+        return None
+    if isinstance(base, str):
+        if base not in BASES:
+            raise ValueError(f"base must be None or one of {', '.join(BASES)} (a trajectory forecaster), "
+                             f"got {base!r}")
+        if base == "hold":
+            from dvbase.reference import HoldPredictor
+
+            return HoldPredictor()
+        from dvbase.kalman import KalmanPredictor
+
+        return KalmanPredictor(model=base.split("-", 1)[1])
+    if TRAJECTORY not in getattr(base, "tasks", ()):
+        raise ValueError(f"base must make trajectory forecasts; {type(base).__name__} does "
+                         f"{tuple(getattr(base, 'tasks', ()))}")
+    return clone(base)
+
+
+def base_window_mean(base, pos: np.ndarray, horizon: int) -> np.ndarray:
+    """A fitted base's forecast from each window's observed positions alone.
+
+    What the online predictor runs at every tick (a window-mode Kalman filter is a
+    fixed linear map of the window); the batch predictor's ``predict_trajectory``
+    of the same windows gives the same numbers.
+
+    Parameters
+    ----------
+    base : HoldPredictor or KalmanPredictor
+        Fitted (a Kalman filter with ``filtering="window"``).
+    pos : ndarray, shape (B, T, r)
+        Observed positions of each window.
+    horizon : int
+
+    Returns
+    -------
+    ndarray, shape (B, horizon, r)
+
+    Raises
+    ------
+    ValueError
+        Another kind of base (it needs more than the window).
+    """
+    from dvbase.kalman import KalmanPredictor
+    from dvbase.kalman.runners import from_series, kf_windows, to_series
+    from dvbase.reference import HoldPredictor
+
+    pos = np.asarray(pos, dtype=np.float64)
+    if isinstance(base, HoldPredictor):
+        return np.repeat(pos[:, -1:], int(horizon), axis=1)
+    if isinstance(base, KalmanPredictor) and base.filtering == "window":
+        mean, var = kf_windows(base.model_, to_series(pos, base.axis_scale_), int(horizon))
+        return from_series(mean, var, len(pos), base.axis_scale_)[0]
+    raise ValueError(f"a base forecast from the window alone needs hold or a window-mode Kalman filter, "
+                     f"got {type(base).__name__}")
 
 
 def add_input_noise(x: torch.Tensor, noise: float, rng: np.random.Generator) -> torch.Tensor:

@@ -2,8 +2,10 @@
 
 A checkpoint is one ``torch.save`` file of plain containers and tensors (it loads
 with ``weights_only=True``, so opening one runs no code). It holds the
-hyperparameters, the model configuration, every state dict, the normalisation
-(scalers fit on the training users), the vocabulary and the input layout; loading
+hyperparameters, the model configuration, every state dict (one per ensemble
+member), the normalisation (scalers fit on the training users), the fitted base
+forecaster (``hold`` or a Kalman filter's tuned parameters), the vocabulary and
+the input layout; loading
 it gives a predictor whose forecasts equal the saved one's exactly. The fit memory
 (``memory``, a cache of this process) is not stored: a loaded predictor has the
 default one.
@@ -16,11 +18,16 @@ default one.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import tempfile
 
 import numpy as np
 import torch
+
+from dvbase.kalman import KalmanPredictor
+from dvbase.kalman.models import make_model
+from dvbase.reference import HoldPredictor
 
 from .fusion import FusionKVE
 from .inputs import InputLayout, Standardizer
@@ -30,7 +37,8 @@ from .tcn import CausalTCN
 from .training import FitHistory
 
 FORMAT = "davincinet-checkpoint"
-VERSION = 1
+VERSION = 2  # 2: one state dict and history per ensemble member, and the base forecaster
+READS = (1, 2)  # versions load_checkpoint reads
 
 
 class CheckpointError(ValueError):
@@ -49,6 +57,8 @@ def _plain(v):
         return v
     if isinstance(v, os.PathLike):
         return os.fspath(v)
+    if isinstance(v, dict) and all(isinstance(k, str) for k in v):
+        return {k: _plain(x) for k, x in v.items()}
     raise TypeError(f"cannot store a parameter of type {type(v).__name__} in a checkpoint")
 
 
@@ -98,6 +108,34 @@ def _restore_estimator(d: dict) -> FusionKVE:
     return est
 
 
+# ---------------------------------------------------------------- base forecasters
+def _base_state(b) -> dict | None:
+    """The fitted base forecaster of a predictor as plain containers (None: no base)."""
+    if b is None:
+        return None
+    if isinstance(b, HoldPredictor):
+        return {"class": "HoldPredictor", "target_names": list(b.target_names_)}
+    if isinstance(b, KalmanPredictor):
+        return {"class": "KalmanPredictor", "params": _params(b), "target_names": list(b.target_names_),
+                "dt": float(b.dt_), "axis_scale": [float(x) for x in b.axis_scale_],
+                "cov_scale": float(b.cov_scale_), "model": _plain(dataclasses.asdict(b.model_))}
+    raise TypeError(f"cannot store a base forecaster of type {type(b).__name__} (hold and KalmanPredictor can be)")
+
+
+def _restore_base(d: dict | None):
+    if d is None:
+        return None
+    if d["class"] == "HoldPredictor":
+        b = HoldPredictor()
+    else:
+        b = KalmanPredictor(**d["params"])
+        b.dt_, b.cov_scale_ = d["dt"], d["cov_scale"]
+        b.axis_scale_ = np.asarray(d["axis_scale"], dtype=np.float64)
+        b.model_, b.tuning_ = make_model(b.model, **d["model"]), None
+    b.target_names_ = tuple(d["target_names"])
+    return b
+
+
 # ---------------------------------------------------------------- daVinciNet
 def _predictor_state(p: DaVinciNetPredictor) -> dict:
     if p.estimator is not None and not isinstance(p.estimator, FusionKVE):
@@ -110,7 +148,7 @@ def _predictor_state(p: DaVinciNetPredictor) -> dict:
         "state_names": list(p.state_names_),
         "target_names": list(p.target_names_),
         "model_config": {k: _plain(v) for k, v in p.config_.to_dict().items()},
-        "model_state": p.model_.state_dict(),
+        "model_states": [m.state_dict() for m in p._members()],
         "normalization": {
             "kin": p.kin_scaler_.to_dict(),
             "pos_scale": [float(x) for x in p.pos_scale_],
@@ -119,7 +157,8 @@ def _predictor_state(p: DaVinciNetPredictor) -> dict:
             "scene": None if p.scene_scaler_ is None else p.scene_scaler_.to_dict(),
         },
         "estimator": None if p.estimator_ is None else _estimator_state(p.estimator_),
-        "history": p.history_.to_dict(),
+        "histories": [h.to_dict() for h in getattr(p, "histories_", None) or [p.history_]],
+        "base": _base_state(getattr(p, "base_model_", None)),
         "n_train_windows": int(p.n_train_windows_),
     }
 
@@ -133,9 +172,12 @@ def _restore_predictor(d: dict) -> DaVinciNetPredictor:
     p.state_names_ = tuple(d["state_names"])
     p.target_names_ = tuple(d["target_names"])
     p.config_ = ModelConfig.from_dict(d["model_config"])
-    model = DaVinciNet(p.config_)
-    model.load_state_dict(d["model_state"])
-    p.model_ = model.eval()
+    p.models_ = []
+    for state in d.get("model_states") or [d["model_state"]]:  # version 1 held one model
+        model = DaVinciNet(p.config_)
+        model.load_state_dict(state)
+        p.models_.append(model.eval())
+    p.model_ = p.models_[0]
     norm = d["normalization"]
     p.kin_scaler_ = Standardizer.from_dict(norm["kin"])
     p.pos_scale_ = np.asarray(norm["pos_scale"], dtype=np.float64)
@@ -143,7 +185,10 @@ def _restore_predictor(d: dict) -> DaVinciNetPredictor:
     p.inc_scale_ = np.asarray(norm["inc_scale"], dtype=np.float64)
     p.scene_scaler_ = None if norm["scene"] is None else Standardizer.from_dict(norm["scene"])
     p.estimator_ = None if d["estimator"] is None else _restore_estimator(d["estimator"])
-    p.history_ = FitHistory(**d["history"])
+    p.histories_ = [FitHistory(**h) for h in d.get("histories") or [d["history"]]]
+    p.history_ = p.histories_[0]
+    p.base_model_ = _restore_base(d.get("base"))
+    p.rotation_ = None  # training augmentation only
     p.n_train_windows_ = d["n_train_windows"]
     p._model64 = None
     return p
@@ -223,8 +268,9 @@ def load_checkpoint(path, trials=None):
         raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from e
     if not isinstance(raw, dict) or raw.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a daVinciNet checkpoint")
-    if raw.get("version") != VERSION:
-        raise CheckpointError(f"{path}: checkpoint version {raw.get('version')}, this code reads {VERSION}")
+    if raw.get("version") not in READS:
+        raise CheckpointError(f"{path}: checkpoint version {raw.get('version')}, this code reads "
+                              f"{', '.join(map(str, READS))}")
     body = raw["body"]
     if body["class"] == "DaVinciNetPredictor":
         pred = _restore_predictor(body)

@@ -31,12 +31,9 @@ from torch import nn
 from dvbase.data import make_windows
 from dvbase.forecast import JointPredictor, StateForecast, TrajectoryForecast
 
-from .base import float64_copy
+from .base import float64_copy, make_base
 from .inputs import Standardizer
 from .training import fit_module, limit_threads, seed_torch, shuffled_batches, split_seed, state_loss
-
-BASES = ("hold", "kf-singer")
-
 
 def window_inputs(targets: np.ndarray, kinematics: np.ndarray) -> np.ndarray:
     """The GRU's input rows of each window, before scaling.
@@ -124,9 +121,10 @@ class GRUPredictor(JointPredictor):
         Rows between training windows.
     state_weight : float, default 0.1
         Weight of the state cross-entropy (per step) against the trajectory L1.
-    base : {"hold", "kf-singer"}, default "hold"
-        Forecast the net corrects: ``hold`` (displacements from the last position)
-        or ``kf-singer`` (the Singer Kalman filter, tuned on the same training users).
+    base : str or Predictor, default "hold"
+        Forecast the net corrects (:func:`davincinet.base.make_base`): ``hold``
+        (displacements from the last position) or ``kf-singer`` (the Singer Kalman
+        filter, tuned on the same training users), ...
     select_s : float, default 1.0
         Horizon (s) whose validation MAE selects the epoch.
     random_state : int, default 0
@@ -147,8 +145,6 @@ class GRUPredictor(JointPredictor):
     # ------------------------------------------------------------------ data
     def _base_mean(self, windows, horizon: int) -> np.ndarray:
         """The base forecast, shape (N, horizon, r)."""
-        if self.base_model_ is None:
-            return np.repeat(np.asarray(windows.targets[:, -1:], dtype=np.float64), horizon, axis=1)
         return self.base_model_.predict_trajectory(windows, horizon).mean
 
     def _inputs(self, windows) -> np.ndarray:
@@ -179,14 +175,12 @@ class GRUPredictor(JointPredictor):
         -------
         self
         """
-        if self.base not in BASES:
-            raise ValueError(f"base must be one of {BASES}, got {self.base!r}")
+        if self.base is None:
+            raise ValueError("GRUPredictor needs a base forecast to correct ('hold' for plain displacements)")
+        base = make_base(self.base)  # an unknown base is an error before anything trains
         limit_threads()
         self.target_names_, self.state_names_ = tuple(train.target_names), tuple(train.state_names)
-        self.base_model_ = None
-        if self.base == "kf-singer":
-            from dvbase.kalman import KalmanPredictor
-            self.base_model_ = KalmanPredictor(model="singer").fit(train, valid)
+        self.base_model_ = base.fit(train, valid)
         w = make_windows(train, self.t_obs, self.horizon, stride=self.train_stride)
         if len(w) == 0:
             raise ValueError(f"{train.name}: no training windows of {self.t_obs} + {self.horizon} rows")

@@ -13,6 +13,11 @@ forecasts made at that tick. What it keeps between ticks:
   causal convolution of each modality's TCN, the inputs it still needs) and its
   belief history.
 
+With a ``base`` (the classical forecast the trajectory decoder corrects), the base
+filter runs inside the tick on the kept window (:func:`~davincinet.base.base_window_mean`);
+with an ensemble, every member reads the tick and the forecasts are averaged as the
+batch predictor averages them.
+
 The window encoders are recurrent over the window only (their state starts at zero
 at the window's first row, as in training), so at each tick they re-read the
 ``t_obs`` kept embeddings; that costs a few small LSTM steps, while the expensive
@@ -29,6 +34,7 @@ import numpy as np
 import torch
 from sklearn.utils.validation import check_is_fitted
 
+from .base import base_window_mean
 from .fusion import FusionKVE
 from .inputs import expand_angles
 from .predictors import DaVinciNetPredictor
@@ -262,7 +268,8 @@ class OnlinePredictor:
         if not 1 <= self.horizon <= int(predictor.horizon):
             raise ValueError(f"horizon must be in 1..{predictor.horizon}, got {horizon}")
         self.dtype = DTYPES[dtype]
-        self.model = copy.deepcopy(predictor.model_).to(self.dtype).eval()
+        self.models = [copy.deepcopy(m).to(self.dtype).eval() for m in predictor._members()]
+        self.model = self.models[0]
         enc = predictor._variant().encoders
         self.T = int(predictor.t_obs)
         self.scene = None
@@ -286,7 +293,10 @@ class OnlinePredictor:
         T = self.T
         self.t = -1
         self.kin, self.pos = deque(maxlen=T), deque(maxlen=T)
-        self.scene_emb, self.roi_emb, self.beliefs = deque(maxlen=T), deque(maxlen=T), deque(maxlen=T)
+        M = len(self.models)  # each ensemble member embeds the frames its own way
+        self.scene_emb = [deque(maxlen=T) for _ in range(M)]
+        self.roi_emb = [deque(maxlen=T) for _ in range(M)]
+        self.beliefs = deque(maxlen=T)
         self.roi = _RoIStream(self.p.roi_size, len(self.p.target_names_)) if self.uses_roi else None
         if self.estimator is not None:
             self.estimator.reset()
@@ -335,9 +345,12 @@ class OnlinePredictor:
                     x = torch.as_tensor(p.scene_scaler_(feats[None]).astype(np.float32), dtype=dt)
                 else:
                     x = _resize(frame, self.scene_size)
-                self.scene_emb.append(self.model.embed_scene(x)[0])
+                for m, kept in zip(self.models, self.scene_emb):
+                    kept.append(m.embed_scene(x)[0])
             if self.uses_roi:
-                self.roi_emb.append(self.model.embed_roi(torch.from_numpy(self.roi(frame))[None])[0])
+                crops = torch.from_numpy(self.roi(frame))[None]
+                for m, kept in zip(self.models, self.roi_emb):
+                    kept.append(m.embed_roi(crops)[0])
         belief = None
         if self.estimator is not None:
             est_feats = feats if (self.scene is not None and self.estimator.vision is not None
@@ -356,22 +369,31 @@ class OnlinePredictor:
                  "target_hist": torch.as_tensor(p._target_history(pos[None])[0], dtype=dt)[None]}
         if self.beliefs:
             batch["state_hist"] = torch.as_tensor(np.stack(self.beliefs), dtype=dt)[None]
-        if self.uses_scene:
-            batch["scene_emb"] = torch.stack(list(self.scene_emb))[None]
-        if self.uses_roi:
-            batch["roi_emb"] = torch.stack(list(self.roi_emb))[None]
+        outs = []
         with torch.no_grad():
-            out = self.model(batch, h, compiled=True)
+            for k, m in enumerate(self.models):
+                if self.uses_scene:
+                    batch["scene_emb"] = torch.stack(list(self.scene_emb[k]))[None]
+                if self.uses_roi:
+                    batch["roi_emb"] = torch.stack(list(self.roi_emb[k]))[None]
+                outs.append(m(batch, h, compiled=True))
         traj = cov = states = None
         r = len(p.target_names_)
-        if "trajectory" in out:
-            raw = out["trajectory"][0].double().numpy()
-            traj = last + p._offsets(raw[None, :, :r])[0] * p.pos_scale_
+        if "trajectory" in outs[0]:
+            raw = np.stack([o["trajectory"][0].double().numpy() for o in outs])  # (M, h, r or 2r)
+            base = None
+            if p.base_model_ is not None:  # the base filter runs in the tick, on the kept window
+                base = (base_window_mean(p.base_model_, pos[None], h)[0] - last) / p.pos_scale_
+            means = np.stack([last + p._mean_offsets(m[None, :, :r], None if base is None else base[None])[0]
+                              * p.pos_scale_ for m in raw])
+            traj, var = means.mean(axis=0), None
             if p.probabilistic:
-                var = np.exp(np.clip(raw[:, r:], *LOGVAR_RANGE)) * p.pos_scale_ ** 2
-                cov = var[:, :, None] * np.eye(r)
-        if "state" in out:
-            states = torch.softmax(out["state"][0].double(), dim=1).numpy()
+                var = (np.exp(np.clip(raw[..., r:], *LOGVAR_RANGE)) * p.pos_scale_ ** 2).mean(axis=0)
+            if len(means) > 1:
+                var = means.var(axis=0) + (0.0 if var is None else var)
+            cov = None if var is None else var[:, :, None] * np.eye(r)
+        if "state" in outs[0]:
+            states = np.mean([torch.softmax(o["state"][0].double(), dim=1).numpy() for o in outs], axis=0)
         return OnlineForecast(self.t, traj, cov, states, belief)
 
     def run(self, trial) -> list:

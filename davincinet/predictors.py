@@ -45,7 +45,8 @@ from sklearn.base import clone
 from dvbase.data import TrialSet, make_windows
 from dvbase.forecast import STATE, TRAJECTORY, JointPredictor, StateForecast, TrajectoryForecast
 
-from .base import SHARED, TorchPredictor, add_input_noise, check_video, float64_copy
+from .augment import SceneRotation, random_rotations
+from .base import SHARED, TorchPredictor, add_input_noise, check_video, float64_copy, make_base
 from .fusion import FusionKVE
 from .inputs import (InputLayout, RowTable, Standardizer, check_finite, concat_rows, displacement_scale,
                      expand_angles, step_scale, trial_offsets)
@@ -156,6 +157,10 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
     state_weight : float, default 1.0
         Weight of the state cross-entropy in the joint loss (see
         :mod:`davincinet.training`).
+    trajectory_norm : {"l2", "l1"}, default "l2"
+        The trajectory loss: squared errors (the paper) or absolute errors (the
+        benchmark's measure, and robust to the rare fast motions that dominate a
+        squared loss). Not used by the probabilistic head (Gaussian NLL).
     step_weighting : {"balanced", "none"}, default "balanced"
         Divide each horizon step's squared error by that step's training spread,
         so that 0.1 s counts as much as 2 s; "none" sums the plain errors.
@@ -173,6 +178,26 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
     angles : {"sincos", "raw", "drop"}, default "sincos"
         Euler angles as sine and cosine (they wrap at +-pi), as they are, or left out
         (they are in each setup's camera frame, so they may not carry over to a new user).
+    base : str, Predictor or None, default None
+        A classical forecast the trajectory decoder corrects (:func:`davincinet.base.make_base`:
+        ``"hold"``, ``"kf-singer"``, ... fit on the same training users): the
+        forecast is the base's plus the decoder's output, whose last layer starts at
+        zero, so the untrained model returns the base forecast exactly. None: the
+        decoder forecasts the offsets itself from a random start (the paper).
+    select_s : float, optional
+        Select the epoch on the validation user's mean absolute error at this
+        horizon (s) instead of the joint loss; with a ``base``, the untrained model
+        (the base forecast) is a candidate too. Only for variants with a trajectory
+        decoder (the others select on the loss).
+    rotate_deg : float, default 0.0
+        Training augmentation: turn each training window by a random rotation of
+        up to this many degrees (:mod:`davincinet.augment`: positions, velocities
+        and Euler orientations alike).
+    ensemble : int, default 1
+        Train this many models (the first with this ``random_state``, the others
+        with seeds drawn from it) on the same inputs; the forecast is their mean,
+        the covariance the mixture's (members' variances plus the spread of their
+        means), the state probabilities their mean.
     epochs, batch_size, lr, weight_decay, patience :
         Adam with early stopping on the validation user's joint loss.
     train_stride, valid_stride : int
@@ -203,7 +228,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         tqdm bars over epochs (and feature extraction).
     """
 
-    _float64_copies = ("_model64",)  # a float64 copy of model_, rebuilt on demand
+    _float64_copies = ("_model64",)  # float64 copies of models_, rebuilt on demand
 
     def __init__(self, variant: str = "full", t_obs: int = 20, horizon: int = 20,
                  kin_hidden: int = _MC.kin_hidden, scene_hidden: int = _MC.scene_hidden,
@@ -214,9 +239,11 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
                  image_size: int | None = None, backbone_weights=None, scene_input: str = "features",
                  probabilistic: bool = _MC.probabilistic, dropout: float = _MC.dropout,
                  vision_dropout: float = _MC.vision_dropout,
-                 input_noise: float = 0.0, state_weight: float = 1.0, step_weighting: str = "balanced",
+                 input_noise: float = 0.0, state_weight: float = 1.0, trajectory_norm: str = "l2",
+                 step_weighting: str = "balanced",
                  state_residual: bool = _MC.state_residual, trajectory_series: str = "offsets",
-                 angles: str = "sincos",
+                 angles: str = "sincos", base=None, select_s: float | None = None, rotate_deg: float = 0.0,
+                 ensemble: int = 1,
                  epochs: int = 30, batch_size: int = 64, lr: float = 1e-3, weight_decay: float = 0.0,
                  patience: int = 5, train_stride: int = 1, valid_stride: int = 2, batch_chunk: int = 1,
                  estimator=None,
@@ -242,10 +269,15 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         self.vision_dropout = vision_dropout
         self.input_noise = input_noise
         self.state_weight = state_weight
+        self.trajectory_norm = trajectory_norm
         self.step_weighting = step_weighting
         self.state_residual = state_residual
         self.trajectory_series = trajectory_series
         self.angles = angles
+        self.base = base
+        self.select_s = select_s
+        self.rotate_deg = rotate_deg
+        self.ensemble = ensemble
         self.epochs = epochs
         self.batch_size = batch_size
         self.lr = lr
@@ -306,7 +338,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         if self.scene_input not in SCENE_INPUTS:
             raise ValueError(f"scene_input must be one of {SCENE_INPUTS}, got {self.scene_input!r}")
         for name in ("t_obs", "horizon", "epochs", "batch_size", "train_stride", "valid_stride",
-                     "batch_chunk", "predict_batch_size"):
+                     "batch_chunk", "predict_batch_size", "ensemble"):
             v = getattr(self, name)
             if int(v) != v or v < 1:
                 raise ValueError(f"{name} must be a whole number >= 1, got {v!r}")
@@ -314,8 +346,15 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
             raise ValueError(f"state_weight must be >= 0, got {self.state_weight}")
         if self.trajectory_series not in ("increments", "offsets"):
             raise ValueError(f"trajectory_series must be 'increments' or 'offsets', got {self.trajectory_series!r}")
+        if self.trajectory_norm not in ("l2", "l1"):
+            raise ValueError(f"trajectory_norm must be 'l2' or 'l1', got {self.trajectory_norm!r}")
         if self.step_weighting not in ("balanced", "none"):
             raise ValueError(f"step_weighting must be 'balanced' or 'none', got {self.step_weighting!r}")
+        if not self.rotate_deg >= 0:
+            raise ValueError(f"rotate_deg must be >= 0, got {self.rotate_deg!r}")
+        if self.select_s is not None and not self.select_s > 0:
+            raise ValueError(f"select_s must be None or > 0 seconds, got {self.select_s!r}")
+        make_base(self.base)  # an unknown base is an error before anything trains
 
     # ------------------------------------------------------------ vision inputs
     @property
@@ -355,14 +394,17 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
             check_video(trials, f"daVinciNet variant {self.variant!r}", what)
 
     # ------------------------------------------------------------ row tables
-    def _row_arrays(self, trials: TrialSet, beliefs: list | None) -> dict:
-        """Per-row inputs of ``trials`` (scaled with the fitted scalers)."""
+    def _row_arrays(self, trials: TrialSet, beliefs: list | None, raw_kin: bool = False) -> dict:
+        """Per-row inputs of ``trials`` (scaled with the fitted scalers); with ``raw_kin``, also
+        the kinematics as they are (``kin_raw``, what a rotation turns)."""
         enc = self._variant().encoders
         arrays = {
             "kin": self.kin_scaler_(concat_rows(trials, lambda t: expand_angles(
                 t.kinematics, t.kinematic_names, self.angles))).astype(np.float32),
             "pos": concat_rows(trials, lambda t: t.targets).astype(np.float64),
         }
+        if raw_kin:
+            arrays["kin_raw"] = concat_rows(trials, lambda t: t.kinematics).astype(np.float64)
         if beliefs is not None:
             arrays["beliefs"] = np.concatenate(beliefs).astype(np.float32)
         if "scene" in enc:
@@ -420,6 +462,41 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
             ratio = torch.as_tensor(ratio, dtype=raw.dtype, device=raw.device)
         return raw.cumsum(1) * ratio
 
+    def _mean_offsets(self, raw, base=None):
+        """Forecast offsets from the last observed position (``pos_scale_`` units), shape (B, H, r).
+
+        The decoder's means ``raw`` (B, H, r) as offsets (:meth:`_offsets`), plus the
+        base forecast's offsets ``base`` (B, H', r), H' >= H, when there is a base.
+        """
+        off = self._offsets(raw)
+        return off if base is None else off + base[:, :off.shape[1]]
+
+    def _base_offsets(self, windows, horizon: int) -> np.ndarray | None:
+        """The base forecast of ``windows`` as offsets from their last position, shape (N, horizon, r).
+
+        In ``pos_scale_`` units; None without a base.
+        """
+        if self.base_model_ is None:
+            return None
+        mean = self.base_model_.predict_trajectory(windows, horizon).mean
+        return (mean - np.asarray(windows.targets[:, -1:], dtype=np.float64)) / self.pos_scale_
+
+    def _rotate(self, batch: dict, table: RowTable, idx, rng: np.random.Generator) -> None:
+        """Turn each training window of ``batch`` by a random rotation (:mod:`davincinet.augment`), in place."""
+        R = random_rotations(len(idx), float(self.rotate_deg), rng)
+        raw = self.rotation_.kinematics(table.arrays["kin_raw"][table.observed_rows(idx)], R)
+        B, T = raw.shape[:2]
+        names = self.layout_.kinematic_names
+        kin = self.kin_scaler_(expand_angles(raw.reshape(B * T, -1), names, self.angles)).reshape(B, T, -1)
+        hist_scale = self.pos_scale_ if self.trajectory_series == "offsets" else self.inc_scale_
+        for key, scale in (("kin", None), ("target_hist", hist_scale), ("y", self.pos_scale_),
+                           ("base", self.pos_scale_)):
+            if key not in batch:
+                continue
+            x = batch[key]
+            new = kin if scale is None else self.rotation_.targets(x.cpu().numpy() * scale, R) / scale
+            batch[key] = torch.as_tensor(new, dtype=x.dtype, device=x.device)
+
     @staticmethod
     def _run(model: DaVinciNet, batch: dict, horizon: int, decoders=("trajectory", "state")) -> dict:
         """Embed each distinct frame / crop once, then the forward pass."""
@@ -439,8 +516,8 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
                                     device=out["trajectory"].device)
             raw = out["trajectory"]
             r = batch["y"].shape[2]
-            pred = torch.cat([self._offsets(raw[..., :r]), raw[..., r:]], dim=2)
-            loss = loss + trajectory_loss(pred, batch["y"], self.probabilistic, w)
+            pred = torch.cat([self._mean_offsets(raw[..., :r], batch.get("base")), raw[..., r:]], dim=2)
+            loss = loss + trajectory_loss(pred, batch["y"], self.probabilistic, w, self.trajectory_norm)
         if "state" in out:
             loss = loss + self.state_weight * state_loss(out["state"], batch["labels"])
         return loss
@@ -507,50 +584,113 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         if "scene" in v.encoders and self.scene_input == "features":
             self.scene_scaler_ = Standardizer.fit(concat_rows(train, lambda t: t.features[self._scene_key]))
 
-        def table(trials, beliefs, stride):
+        # the classical forecast the decoder corrects, fit on the same users
+        self.base_model_ = None
+        if self.base is not None and v.trajectory is not None:
+            self.base_model_ = make_base(self.base).fit(train, valid)
+        self.rotation_ = None
+        if self.rotate_deg > 0:
+            self.rotation_ = SceneRotation(train.kinematic_names, train.target_names)
+
+        def table(trials, beliefs, stride, augment):
             w = make_windows(trials, t_obs=self.t_obs, horizon=self.horizon, stride=stride)
             if len(w) == 0:
                 raise ValueError(f"{trials.name}: no trial is long enough for windows of t_obs = {self.t_obs} "
                                  f"plus horizon = {self.horizon}")
-            return RowTable.build(trials, w.trial_index, w.t, self.t_obs, self._row_arrays(trials, beliefs))
+            arrays = self._row_arrays(trials, beliefs, raw_kin=augment)
+            base = self._base_offsets(w, int(self.horizon))
+            tab = RowTable.build(trials, w.trial_index, w.t, self.t_obs, arrays)
+            return tab, None if base is None else base.astype(np.float32)
 
-        train_tab = table(train, train_beliefs, int(self.train_stride))
-        valid_tab = None if valid is None else table(valid, valid_beliefs, int(self.valid_stride))
+        train_tab, train_base = table(train, train_beliefs, int(self.train_stride), self.rotation_ is not None)
+        valid_tab = valid_base = None
+        if valid is not None:
+            valid_tab, valid_base = table(valid, valid_beliefs, int(self.valid_stride), False)
 
         self.config_ = self._model_config(train)
-        seed_torch(split_seed(self.random_state, "model"))
-        model = DaVinciNet(self.config_).to(self.device)
-        H, bs, f32 = int(self.horizon), int(self.batch_size), torch.float32
+        self.models_, self.histories_ = [], []
+        for k in range(int(self.ensemble)):
+            model, hist = self._train_model(k, train_tab, train_base, valid_tab, valid_base, train.rate_hz)
+            self.models_.append(model)
+            self.histories_.append(hist)
+        self.model_, self.history_ = self.models_[0], self.histories_[0]
+        self.n_train_windows_ = len(train_tab)
+        self._model64 = None
+        return self
 
+    def _train_model(self, member: int, train_tab: RowTable, train_base, valid_tab, valid_base, rate_hz: float):
+        """Train one model (ensemble member ``member``) on the row tables; returns it and its FitHistory.
+
+        ``train_base`` / ``valid_base`` (N, H, r): the base forecast's offsets of each
+        table window (None without a base). Member 0 draws its initial weights and
+        batches from ``random_state`` as a single model does; member k > 0 from
+        seeds derived from it and k.
+        """
+        tag = () if member == 0 else (str(member),)
+        seed_torch(split_seed(self.random_state, "model", *tag))
+        model = DaVinciNet(self.config_).to(self.device)
+        if self.base_model_ is not None:  # the untrained model forecasts the base exactly
+            with torch.no_grad():
+                model.trajectory.out.weight.zero_()
+                model.trajectory.out.bias.zero_()
+        H, bs, f32 = int(self.horizon), int(self.batch_size), torch.float32
         noise = float(self.input_noise)
+
+        def with_base(b, base, idx):
+            if base is not None:
+                b["base"] = torch.as_tensor(base[idx], device=self.device)
+            return b
 
         def batches(rng):
             for idx in chunked_batches(len(train_tab), bs, int(self.batch_chunk), rng):
-                b = self._batch(train_tab, idx, H, f32, targets=True)
+                b = with_base(self._batch(train_tab, idx, H, f32, targets=True), train_base, idx)
+                if self.rotation_ is not None:
+                    self._rotate(b, train_tab, idx, rng)
                 b["kin"] = add_input_noise(b["kin"], noise, rng)
                 yield b
 
         def loss_fn(batch):
             return self._loss(self._run(model, batch, H), batch)
 
-        valid_fn = None
-        if valid_tab is not None:
-            def valid_fn():
-                total = 0.0
-                for s in range(0, len(valid_tab), 4 * bs):
-                    idx = np.arange(s, min(s + 4 * bs, len(valid_tab)))
-                    b = self._batch(valid_tab, idx, H, f32, targets=True)
-                    total += float(loss_fn(b)) * len(idx)
-                return total / len(valid_tab)
+        def valid_batches():
+            for s in range(0, len(valid_tab), 4 * bs):
+                idx = np.arange(s, min(s + 4 * bs, len(valid_tab)))
+                yield idx, with_base(self._batch(valid_tab, idx, H, f32, targets=True), valid_base, idx)
 
-        self.history_ = fit_module(model, batches=batches, loss_fn=loss_fn, valid_fn=valid_fn,
-                                   epochs=int(self.epochs), lr=self.lr, weight_decay=self.weight_decay,
-                                   patience=int(self.patience), seed=split_seed(self.random_state, "batches"),
-                                   progress=self.progress, desc=f"davincinet-{self.variant}")
-        self.model_ = model.cpu().eval()
-        self.n_train_windows_ = len(train_tab)
-        self._model64 = None
-        return self
+        select_mae = self.select_s is not None and self.config_.trajectory_inputs is not None
+        step = int(np.clip(round(float(self.select_s or 0) * rate_hz), 1, H)) - 1
+        pos_scale = torch.as_tensor(self.pos_scale_, dtype=f32, device=self.device)
+        valid_fn = None
+        if valid_tab is not None and select_mae:
+            def valid_fn():  # mean absolute error at select_s, mm
+                total, r = 0.0, len(self.target_names_)
+                for idx, b in valid_batches():
+                    raw = self._run(model, b, step + 1, decoders=("trajectory",))["trajectory"]
+                    pred = self._mean_offsets(raw[..., :r], b.get("base"))[:, step]
+                    total += float(((pred - b["y"][:, step]).abs() * pos_scale).sum())
+                return total / (len(valid_tab) * r)
+        elif valid_tab is not None:
+            def valid_fn():
+                return sum(float(loss_fn(b)) * len(idx) for idx, b in valid_batches()) / len(valid_tab)
+
+        mae0 = None
+        if valid_fn is not None and select_mae and self.base_model_ is not None:
+            model.eval()
+            with torch.no_grad():
+                mae0 = valid_fn()  # the base forecast's own score: a candidate
+        hist = fit_module(model, batches=batches, loss_fn=loss_fn, valid_fn=valid_fn,
+                          epochs=int(self.epochs), lr=self.lr, weight_decay=self.weight_decay,
+                          patience=int(self.patience), seed=split_seed(self.random_state, "batches", *tag),
+                          progress=self.progress, desc=f"davincinet-{self.variant}")
+        if mae0 is not None and min(hist.valid_loss) >= mae0:
+            # no epoch beat the base on the validation user: keep the base forecast (the
+            # trajectory output back at zero) and the best epoch's state decoder
+            with torch.no_grad():
+                model.trajectory.out.weight.zero_()
+                model.trajectory.out.bias.zero_()
+            hist.best_epoch = 0
+        hist.valid_loss0 = mae0
+        return model.cpu().eval(), hist
 
     def _model_config(self, train: TrialSet) -> ModelConfig:
         v = self._variant()
@@ -575,10 +715,14 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
             trajectory_cumulative=self.trajectory_series == "offsets", **given)
 
     # ------------------------------------------------------------ predict
-    def _inference_model(self) -> DaVinciNet:
-        """A float64 copy of the trained model, on ``device``."""
+    def _members(self) -> list:
+        """The trained models: ``models_`` (a fit made before ensembles had only ``model_``)."""
+        return list(getattr(self, "models_", None) or [self.model_])
+
+    def _inference_models(self) -> list:
+        """Float64 copies of the trained models, on ``device``."""
         if getattr(self, "_model64", None) is None:
-            self._model64 = float64_copy(self.model_, self.device)
+            self._model64 = [float64_copy(m, self.device) for m in self._members()]
         return self._model64
 
     def _forecast(self, cv, h: int, task: str) -> dict:
@@ -595,32 +739,38 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         trials = self._with_vision(trials)
         beliefs = None if self.estimator_ is None else self.estimator_.filter_trials(trials)
         tab = RowTable.build(trials, cv.trial_index, cv.t, int(self.t_obs), self._row_arrays(trials, beliefs))
-        model = self._inference_model()
+        models = self._inference_models()
         parts = {"trajectory": [], "state": [], "last": []}
         with torch.no_grad():
             bs = int(self.predict_batch_size)
             for s in range(0, len(tab), bs):
                 idx = np.arange(s, min(s + bs, len(tab)))
                 b = self._batch(tab, idx, h, torch.float64, targets=False)
-                out = self._run(model, b, h, decoders=(task,))
+                outs = [self._run(m, b, h, decoders=(task,)) for m in models]
                 parts["last"].append(b["last"])
                 for k in ("trajectory", "state"):
-                    if k in out:
-                        parts[k].append(out[k].cpu().numpy())
-        return {k: np.concatenate(v) for k, v in parts.items() if v}
+                    if k in outs[0]:  # (M, B, h, .): one slice per ensemble member
+                        parts[k].append(np.stack([o[k].cpu().numpy() for o in outs]))
+        out = {k: np.concatenate(v, axis=0 if k == "last" else 1) for k, v in parts.items() if v}
+        if task == TRAJECTORY:
+            out["base"] = self._base_offsets(cv, h)
+        return out
 
     def _predict_trajectory(self, windows, horizon: int) -> TrajectoryForecast:
         out = self._forecast(windows, horizon, TRAJECTORY)
         r = len(self.target_names_)
-        raw, last = out["trajectory"], out["last"]
-        mean = last[:, None, :] + self._offsets(raw[..., :r]) * self.pos_scale_
-        cov = None
-        if self.probabilistic:
-            var = np.exp(np.clip(raw[..., r:], *LOGVAR_RANGE)) * self.pos_scale_ ** 2
-            cov = var[..., :, None] * np.eye(r)
+        raw, last = out["trajectory"], out["last"]  # raw: (M, N, H, r or 2r), M members
+        means = np.stack([last[:, None, :] + self._mean_offsets(m[..., :r], out["base"]) * self.pos_scale_
+                          for m in raw])
+        mean, var = means.mean(axis=0), None
+        if self.probabilistic:  # the mixture's variance: members' variances plus their means' spread
+            var = (np.exp(np.clip(raw[..., r:], *LOGVAR_RANGE)) * self.pos_scale_ ** 2).mean(axis=0)
+        if len(means) > 1:
+            var = means.var(axis=0) + (0.0 if var is None else var)
+        cov = None if var is None else var[..., :, None] * np.eye(r)
         return TrajectoryForecast(mean, cov, self.target_names_)
 
     def _predict_states(self, windows, horizon: int) -> StateForecast:
-        logits = self._forecast(windows, horizon, STATE)["state"]
-        p = np.exp(logits - logits.max(axis=2, keepdims=True))
-        return StateForecast(p / p.sum(axis=2, keepdims=True), self.state_names_)
+        logits = self._forecast(windows, horizon, STATE)["state"]  # (M, N, H, K)
+        p = np.exp(logits - logits.max(axis=3, keepdims=True))
+        return StateForecast((p / p.sum(axis=3, keepdims=True)).mean(axis=0), self.state_names_)

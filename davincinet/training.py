@@ -56,8 +56,8 @@ def split_seed(seed: int, *names: str) -> int:
 
 
 def trajectory_loss(out: torch.Tensor, y: torch.Tensor, probabilistic: bool,
-                    step_weights: torch.Tensor | None = None) -> torch.Tensor:
-    """L2 (or Gaussian NLL) summed over steps, averaged over batch and variables.
+                    step_weights: torch.Tensor | None = None, norm: str = "l2") -> torch.Tensor:
+    """L2 or L1 (or Gaussian NLL) summed over steps, averaged over batch and variables.
 
     Parameters
     ----------
@@ -68,6 +68,10 @@ def trajectory_loss(out: torch.Tensor, y: torch.Tensor, probabilistic: bool,
     step_weights : Tensor, shape (H',), optional
         Weight of each step's squared error, H' >= H (the first H are used; not used
         by the NLL, which scales itself by the predicted variances).
+    norm : {"l2", "l1"}, default "l2"
+        Squared errors (the paper), or absolute errors (what the benchmark's MAE
+        measures); with ``"l1"`` each step's error is weighted by the square root of
+        its ``step_weights`` entry (a weight 1 / s_h^2 becomes 1 / s_h).
 
     Returns
     -------
@@ -78,7 +82,12 @@ def trajectory_loss(out: torch.Tensor, y: torch.Tensor, probabilistic: bool,
         mean, logvar = out[..., :r], out[..., r:].clamp(*LOGVAR_RANGE)
         per = 0.5 * (logvar + (mean - y) ** 2 * torch.exp(-logvar))
         return per.mean(dim=(0, 2)).sum()
-    per = ((out - y) ** 2).mean(dim=(0, 2))
+    if norm not in ("l2", "l1"):
+        raise ValueError(f"norm must be 'l2' or 'l1', got {norm!r}")
+    err = out - y
+    per = (err ** 2 if norm == "l2" else err.abs()).mean(dim=(0, 2))
+    if step_weights is not None and norm == "l1":
+        step_weights = step_weights.sqrt()
     if step_weights is not None:
         if step_weights.ndim != 1 or step_weights.shape[0] < per.shape[0]:
             raise ValueError(f"step_weights has shape {tuple(step_weights.shape)}; it needs one weight "
@@ -116,19 +125,24 @@ class FitHistory:
     train_loss, valid_loss : list of float
         Per epoch (valid empty without validation data).
     best_epoch : int
-        1-based epoch whose weights were kept.
+        1-based epoch whose weights were kept (0: the untrained model's, where a
+        predictor counts it as a candidate).
     stopped_early : bool
+    valid_loss0 : float or None
+        The untrained model's validation score, where a predictor measured it.
     """
 
     train_loss: list = field(default_factory=list)
     valid_loss: list = field(default_factory=list)
     best_epoch: int = 0
     stopped_early: bool = False
+    valid_loss0: float | None = None
 
     def to_dict(self) -> dict:
         """The fields as plain lists and scalars (what a checkpoint stores); ``FitHistory(**d)`` inverts it."""
         return {"train_loss": list(self.train_loss), "valid_loss": list(self.valid_loss),
-                "best_epoch": self.best_epoch, "stopped_early": self.stopped_early}
+                "best_epoch": self.best_epoch, "stopped_early": self.stopped_early,
+                "valid_loss0": self.valid_loss0}
 
 
 def fit_module(module: torch.nn.Module, *, batches: Callable[[np.random.Generator], Iterable],

@@ -42,6 +42,15 @@ def full_model(data, cache):
     return DaVinciNetPredictor(variant="full", estimator=est, cache_dir=cache, **TINY).fit(train, valid)
 
 
+@pytest.fixture(scope="module")
+def ensemble_model(data, cache):
+    """The new recipe: two members correcting a tuned Kalman filter, with rotation augmentation."""
+    train, valid, _ = data
+    est = FusionKVE(modalities=("kinematics", "events"), epochs=2, hidden=8, levels=2, cache_dir=cache)
+    return DaVinciNetPredictor(variant="kin", estimator=est, probabilistic=True, cache_dir=cache, base="kf-singer",
+                               select_s=0.3, rotate_deg=10.0, ensemble=2, **TINY).fit(train, valid)
+
+
 def _forecasts(pred, windows):
     out = []
     if "trajectory" in pred.tasks:
@@ -52,7 +61,7 @@ def _forecasts(pred, windows):
     return out
 
 
-@pytest.mark.parametrize("which", ["kin_model", "full_model"])
+@pytest.mark.parametrize("which", ["kin_model", "full_model", "ensemble_model"])
 def test_checkpoint_round_trip_is_exact(which, data, tmp_path, request):
     pred = request.getfixturevalue(which)
     path = save_checkpoint(pred, tmp_path / "model.pt")
@@ -61,8 +70,11 @@ def test_checkpoint_round_trip_is_exact(which, data, tmp_path, request):
     w = make_windows(data[2], t_obs=10, horizon=5)
     for a, b in zip(_forecasts(pred, w), _forecasts(back, w)):
         np.testing.assert_array_equal(a, b)
-    for k, v in pred.model_.state_dict().items():
-        assert torch.equal(v, back.model_.state_dict()[k])
+    assert len(back.models_) == len(pred.models_) == int(pred.ensemble)
+    for m, m_back in zip(pred.models_, back.models_):
+        for k, v in m.state_dict().items():
+            assert torch.equal(v, m_back.state_dict()[k])
+    assert [h.to_dict() for h in back.histories_] == [h.to_dict() for h in pred.histories_]
 
 
 def test_estimator_checkpoint_and_layout_errors(data, cache, tmp_path):
@@ -129,6 +141,11 @@ def test_online_full_model_equals_batch(full_model, data):
     assert online.needs_frames
     with pytest.raises(ValueError, match="needs the frame"):
         online.step(data[2][0].kinematics[0], data[2][0].targets[0])
+
+
+def test_online_base_filter_and_ensemble_equal_batch(ensemble_model, data):
+    # the Kalman base runs inside the tick, and the two members are averaged as in batch
+    _stream_vs_batch(ensemble_model, data[2][0], atol=1e-9)
 
 
 def test_online_float32_is_close(kin_model, data):

@@ -7,6 +7,7 @@ from dvbase.checks import default_check_data, parametrize_with_checks
 from dvbase.data import make_windows
 from dvbase.data.synthetic import make_synthetic
 from dvbase.kalman import KalmanPredictor
+from dvbase.reference import PriorPredictor
 from davincinet.gru import GRUPredictor, window_inputs
 
 TINY = dict(t_obs=10, horizon=5, hidden=8, epochs=2, batch_size=64, train_stride=2)
@@ -71,8 +72,10 @@ def test_learns_to_beat_hold_and_spread_is_positive():
 
 def test_bad_input_is_a_clear_error(check_data):
     train, valid, test = split(check_data)
-    with pytest.raises(ValueError, match="base must be one of"):
+    with pytest.raises(ValueError, match=r"base must be None or one of hold, kf-cv.*got 'kf-nope'"):
         GRUPredictor(base="kf-nope", **TINY).fit(train, valid)
+    with pytest.raises(ValueError, match="base must make trajectory forecasts; PriorPredictor"):
+        GRUPredictor(base=PriorPredictor(), **TINY).fit(train, valid)
     pred = GRUPredictor(**TINY).fit(train, valid)
     with pytest.raises(ValueError, match="trained for 5 steps"):
         pred.predict_trajectory(make_windows(test, t_obs=10, horizon=5), 6)

@@ -1,0 +1,179 @@
+"""daVinciNet's training recipe: the base forecast it corrects, selection, rotations, ensembles."""
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from dvbase.checks import default_check_data
+from dvbase.data import make_windows
+from dvbase.data.jigsaws import kinematic_names
+from dvbase.kalman import KalmanPredictor
+from dvbase.reference import HoldPredictor, PriorPredictor
+from davincinet.augment import SceneRotation, random_rotations, rotate_columns, rotate_euler, vector_columns
+from davincinet.base import base_window_mean, make_base
+from davincinet.predictors import DaVinciNetPredictor
+from davincinet.training import trajectory_loss
+
+TINY = dict(variant="kin", kin_hidden=8, decoder_hidden=12, epochs=2, batch_size=32, t_obs=10, horizon=5,
+            train_stride=3, valid_stride=3, estimator_crossfit=0, progress=False)
+
+
+@pytest.fixture(scope="module")
+def data():
+    d = default_check_data(0)
+    u = d.users()
+    return d.select(users=u[:-2]), d.select(users=u[-2]), d.select(users=u[-1])
+
+
+@pytest.fixture(scope="module")
+def windows(data):
+    return make_windows(data[2], t_obs=10, horizon=5)
+
+
+@pytest.mark.parametrize("base, reference", [("hold", HoldPredictor()), ("kf-singer", KalmanPredictor())])
+def test_untrained_model_returns_the_base_forecast_exactly(base, reference, data, windows):
+    # lr = 0: the weights stay where they start, and the output layer starts at zero
+    train, valid, _ = data
+    pred = DaVinciNetPredictor(base=base, lr=0.0, **TINY).fit(train, valid)
+    want = reference.fit(train, valid).predict_trajectory(windows, 5).mean
+    np.testing.assert_allclose(pred.predict_trajectory(windows, 5).mean, want, rtol=0, atol=1e-9)
+
+
+def test_base_from_the_window_alone_equals_the_predictor(data, windows):
+    # the online tick's form of the base forecast and the batch predictor's are one computation
+    for base in (HoldPredictor(), KalmanPredictor(model="singer")):
+        base.fit(data[0], data[1])
+        np.testing.assert_allclose(base_window_mean(base, windows.targets, 5),
+                                   base.predict_trajectory(windows, 5).mean, rtol=0, atol=1e-9)
+    with pytest.raises(ValueError, match="window-mode Kalman filter"):
+        base_window_mean(KalmanPredictor(filtering="stream"), windows.targets, 5)
+
+
+def test_selection_keeps_the_base_when_no_epoch_beats_it(data, windows):
+    train, valid, _ = data
+    pred = DaVinciNetPredictor(base="kf-singer", select_s=0.3, lr=0.0, **TINY).fit(train, valid)
+    hist = pred.history_
+    assert hist.best_epoch == 0 and hist.valid_loss0 is not None
+    assert min(hist.valid_loss) >= hist.valid_loss0 - 1e-6  # no epoch was better
+    kf = KalmanPredictor().fit(train, valid).predict_trajectory(windows, 5).mean
+    np.testing.assert_allclose(pred.predict_trajectory(windows, 5).mean, kf, atol=1e-9)
+
+
+def test_selection_scores_the_validation_mae_in_mm(data):
+    # the score of the untrained model is the base's own 0.3-s MAE on the validation user
+    train, valid, _ = data
+    pred = DaVinciNetPredictor(base="hold", select_s=0.3, **TINY).fit(train, valid)
+    vw = make_windows(valid, t_obs=10, horizon=5, stride=3)
+    step = int(round(0.3 * valid.rate_hz)) - 1
+    hold = np.abs(vw.future_targets[:, step] - vw.targets[:, -1]).mean()
+    assert pred.history_.valid_loss0 == pytest.approx(hold, rel=1e-5)
+    assert len(pred.history_.valid_loss) >= 1
+
+
+def test_bad_base_is_an_error_before_training(data):
+    train, valid, _ = data
+    with pytest.raises(ValueError, match=r"base must be None or one of hold, kf-cv, kf-ca, kf-singer.*'hsmm'"):
+        DaVinciNetPredictor(base="hsmm", **TINY).fit(train, valid)
+    with pytest.raises(ValueError, match="base must make trajectory forecasts; PriorPredictor does"):
+        DaVinciNetPredictor(base=PriorPredictor(), **TINY).fit(train, valid)
+    with pytest.raises(ValueError, match="rotate_deg must be >= 0"):
+        DaVinciNetPredictor(rotate_deg=-1, **TINY).fit(train, valid)
+    with pytest.raises(ValueError, match="ensemble must be a whole number >= 1"):
+        DaVinciNetPredictor(ensemble=0, **TINY).fit(train, valid)
+    assert make_base(None) is None
+
+
+def test_ensemble_member_zero_is_the_single_model(data, windows):
+    train, valid, _ = data
+    one = DaVinciNetPredictor(random_state=3, **TINY).fit(train, valid)
+    ens = DaVinciNetPredictor(random_state=3, ensemble=3, **TINY).fit(train, valid)
+    assert len(ens.models_) == 3 and len(ens.histories_) == 3
+    for k, v in one.model_.state_dict().items():
+        assert torch.equal(v, ens.models_[0].state_dict()[k])
+    # the forecast is the members' mean; without a variance head, the covariance is their spread
+    members = []
+    for m in ens.models_:
+        single = DaVinciNetPredictor(random_state=3, **TINY).fit(train, valid)
+        single.model_, single.models_, single._model64 = m, [m], None
+        members.append(single.predict_trajectory(windows, 5).mean)
+    fc = ens.predict_trajectory(windows, 5)
+    np.testing.assert_allclose(fc.mean, np.mean(members, axis=0), atol=1e-12)
+    np.testing.assert_allclose(np.diagonal(fc.cov, axis1=2, axis2=3), np.var(members, axis=0), atol=1e-12)
+    assert one.predict_trajectory(windows, 5).cov is None
+    probs = ens.predict_states(windows, 5).probs
+    np.testing.assert_allclose(probs.sum(axis=2), 1.0)
+
+
+def test_l1_loss_is_the_mean_absolute_error():
+    g = torch.Generator().manual_seed(0)
+    out, y = torch.randn(4, 3, 2, generator=g), torch.randn(4, 3, 2, generator=g)
+    want = (out - y).abs().mean(dim=(0, 2)).sum()
+    assert torch.allclose(trajectory_loss(out, y, False, norm="l1"), want)
+    w = torch.tensor([4.0, 1.0, 0.25])
+    want_w = ((out - y).abs().mean(dim=(0, 2)) * w.sqrt()).sum()
+    assert torch.allclose(trajectory_loss(out, y, False, w, norm="l1"), want_w)
+    with pytest.raises(ValueError, match="norm must be"):
+        trajectory_loss(out, y, False, norm="l3")
+
+
+# ------------------------------------------------------------------ rotations
+def test_random_rotations_are_proper_and_bounded():
+    R = random_rotations(200, 15.0, np.random.default_rng(0))
+    np.testing.assert_allclose(R @ R.transpose(0, 2, 1), np.broadcast_to(np.eye(3), R.shape), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0)
+    angles = np.rad2deg(np.linalg.norm(Rotation.from_matrix(R).as_rotvec(), axis=1))
+    assert angles.max() <= 15.0 + 1e-9 and angles.max() > 10.0
+    np.testing.assert_allclose(random_rotations(3, 0.0, np.random.default_rng(0)), np.broadcast_to(np.eye(3), (3, 3, 3)))
+
+
+def test_euler_rotation_equals_the_rotated_matrix():
+    # two forms of the same computation: turn the Euler angles, or the tool's matrix
+    rng = np.random.default_rng(1)
+    names = kinematic_names("euler")
+    x = rng.normal(size=(4, 6, len(names)))
+    R = random_rotations(4, 30.0, rng)
+    tri = vector_columns(names, ("ex", "ey", "ez"))
+    assert len(tri) == 2
+    out = rotate_euler(x, tri, R)
+    for b in range(4):
+        for t in range(6):
+            for cols in tri:
+                before = Rotation.from_euler("xyz", x[b, t, list(cols)]).as_matrix()
+                after = Rotation.from_euler("xyz", out[b, t, list(cols)]).as_matrix()
+                np.testing.assert_allclose(after, R[b] @ before, atol=1e-10)
+
+
+def test_scene_rotation_turns_vectors_and_keeps_the_rest():
+    rng = np.random.default_rng(2)
+    names = kinematic_names("euler")
+    rot = SceneRotation(names, ("x1", "y1", "z1", "x2", "y2", "z2"))
+    assert len(rot.vectors) == 4 and len(rot.positions) == 2  # v and w of each arm
+    x = rng.normal(size=(3, 5, len(names)))
+    R = random_rotations(3, 20.0, rng)
+    out = rot.kinematics(x, R)
+    grip = [names.index("grip1"), names.index("grip2")]
+    np.testing.assert_array_equal(out[..., grip], x[..., grip])
+    v = [names.index(n) for n in ("vx1", "vy1", "vz1")]
+    np.testing.assert_allclose(np.linalg.norm(out[..., v], axis=2), np.linalg.norm(x[..., v], axis=2))
+    np.testing.assert_allclose(out[..., v], np.einsum("bij,btj->bti", R, x[..., v]))
+    # a rotation of the scene commutes with taking differences of positions
+    p = rng.normal(size=(3, 5, 6))
+    np.testing.assert_allclose(np.diff(rot.targets(p, R), axis=1), rot.targets(np.diff(p, axis=1), R), atol=1e-12)
+    np.testing.assert_array_equal(rotate_columns(p, [], R), p)
+
+
+def test_scene_rotation_refuses_what_it_cannot_turn():
+    with pytest.raises(ValueError, match="needs x/y/z target columns"):
+        SceneRotation(kinematic_names("euler"), ("a", "b"))
+    with pytest.raises(ValueError, match="load them with rotation='euler'"):
+        SceneRotation(kinematic_names("sincos"), ("x1", "y1", "z1"))
+
+
+def test_rotation_augmentation_trains_deterministically(data, windows):
+    train, valid, _ = data
+    a = DaVinciNetPredictor(rotate_deg=15.0, input_noise=0.05, random_state=1, **TINY).fit(train, valid)
+    b = DaVinciNetPredictor(rotate_deg=15.0, input_noise=0.05, random_state=1, **TINY).fit(train, valid)
+    c = DaVinciNetPredictor(random_state=1, **TINY).fit(train, valid)
+    np.testing.assert_array_equal(a.predict_trajectory(windows, 5).mean, b.predict_trajectory(windows, 5).mean)
+    assert not np.allclose(a.predict_trajectory(windows, 5).mean, c.predict_trajectory(windows, 5).mean)
