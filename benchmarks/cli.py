@@ -11,10 +11,14 @@
     dvbench data check PATH|synthetic
     dvbench data synth OUT
     dvbench perf TARGET
+    dvbench study users [--dataset ...] [--preset quick|paper] [--methods M ...] [--seeds 0,1,2]
+                        [--folds B,C] [--max-users N] [--out DIR] [--resume] [--device cpu]
+                        [--config FILE.toml] [-q]
 
 Bad arguments get a one-line error that says what is allowed, and exit code 2, and
 nothing is written. ``run`` exits with 1 when a job failed (its traceback is in the
-run's ``manifest.json``), 0 otherwise.
+run's ``manifest.json``), 0 otherwise; so does ``study users`` (tracebacks in its job
+records).
 """
 
 from __future__ import annotations
@@ -79,6 +83,33 @@ def _cmd_run(args) -> int:
     if failed:
         print(f"dvbench: {len(failed)} of {manifest['jobs_total']} jobs failed ({', '.join(failed)}); "
               f"tracebacks in {out}/manifest.json and {out}/run.log", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_study_users(args) -> int:
+    from .config import ConfigError, resolve_config
+    from .study_users import execute_study, plan_study
+
+    cli = {"preset": args.preset, "dataset": args.dataset, "methods": _split_list(args.methods) or None,
+           "folds": _split_list(args.folds) or None, "seeds": args.seeds, "out": args.out,
+           "resume": args.resume, "device": args.device}
+    t0 = time.time()
+    try:
+        config = resolve_config(cli, args.config)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # data quirks: `dvbench data check` lists them
+            plan = plan_study(config, max_users=args.max_users, progress=not args.quiet)
+    except ConfigError as e:
+        raise UsageError(str(e)) from None
+    out, failed = execute_study(plan)
+    if not args.quiet:
+        print((out / "users.md").read_text())
+    print(f"study in {out}/ ({time.time() - t0:.1f} s): {out}/users.csv, {out}/users.md, "
+          f"{out}/figures/users.png; one record per job in {out}/jobs/")
+    if failed:
+        print(f"dvbench: {len(failed)} of {len(plan.jobs)} jobs failed ({', '.join(failed)}); "
+              f"tracebacks in their records in {out}/jobs/", file=sys.stderr)
         return 1
     return 0
 
@@ -206,6 +237,31 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-video", action="store_true")
     s.add_argument("-q", "--quiet", action="store_true")
     s.set_defaults(func=_cmd_data_synth)
+
+    st = sub.add_parser("study", help="studies beyond the suite's table")
+    stsub = st.add_subparsers(dest="study_command", parser_class=_Parser)
+    u = stsub.add_parser("users", help="learning curve: MAE vs number of training users, per LOUO fold",
+                         description="For each LOUO fold (its validation user drawn as `dvbench run` draws it) "
+                                     "and n = 1 .. all its training users, fit each method on the first n "
+                                     "training users (a nested subset), select on the validation user, score "
+                                     "the held-out user's mean MAE over x1..z2 at 0.5, 1 and 2 s. Writes "
+                                     "users.csv, users.md and figures/users.png.")
+    u.add_argument("--dataset", help="synthetic (default), jigsaws:PATH or table:SPEC")
+    u.add_argument("--preset", help=f"{' or '.join(registry.PRESETS)} (default quick): dataset options, "
+                                    "windows and the methods' hyperparameters")
+    u.add_argument("--methods", nargs="*", help="methods with trajectory forecasts (default: hold kf-singer gru)")
+    u.add_argument("--seeds", help="seeds of the learned methods, e.g. 0,1,2 or 0-4 (default 0); the others "
+                                   "run once")
+    u.add_argument("--folds", nargs="*", help="only the folds that hold out these users, e.g. B,C")
+    u.add_argument("--max-users", type=int, help="largest number of training users (default: all of a fold's)")
+    u.add_argument("--out", help="study folder (default runs/DATE-users-PRESET, numbered if taken)")
+    u.add_argument("--resume", action="store_true", default=None,
+                   help="continue the study in --out, skipping finished jobs")
+    u.add_argument("--device", help="torch device for methods that have one (default cpu)")
+    u.add_argument("--config", help="a TOML file of `dvbench run` options ([synthetic], [method_params.NAME]); "
+                                    "the horizons are fixed at 0.5, 1 and 2 s")
+    u.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no table")
+    u.set_defaults(func=_cmd_study_users)
 
     pf = sub.add_parser("perf", help="speed benchmarks")
     pf.add_argument("target", help="what to time: " + (", ".join(PERF_TARGETS) or "none installed"))
