@@ -131,7 +131,9 @@ def _cmd_methods(args) -> int:
     for s in specs:
         tasks = "+".join(s.tasks)
         needs = f" [needs {', '.join(s.needs)}]" if s.needs else ""
-        print(f"{s.name:<{width}}  {tasks:<16} {s.description}{needs}")
+        seeded = " [per seed]" if s.per_seed else ""  # runs once per --seeds entry
+        print(f"{s.name:<{width}}  {tasks:<16} {s.description}{needs}{seeded}")
+    print("[per seed]: the fit depends on the random seed; `dvbench run --seeds 0,1,2` runs it once per seed")
     return 0
 
 

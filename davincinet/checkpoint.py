@@ -159,6 +159,7 @@ def _predictor_state(p: DaVinciNetPredictor) -> dict:
         "estimator": None if p.estimator_ is None else _estimator_state(p.estimator_),
         "histories": [h.to_dict() for h in getattr(p, "histories_", None) or [p.history_]],
         "base": _base_state(getattr(p, "base_model_", None)),
+        "correction_scales": [float(a) for a in p._correction_scales()],
         "n_train_windows": int(p.n_train_windows_),
     }
 
@@ -188,6 +189,7 @@ def _restore_predictor(d: dict) -> DaVinciNetPredictor:
     p.histories_ = [FitHistory(**h) for h in d.get("histories") or [d["history"]]]
     p.history_ = p.histories_[0]
     p.base_model_ = _restore_base(d.get("base"))
+    p.correction_scales_ = list(d.get("correction_scales") or [1.0] * len(p.models_))
     p.rotation_ = None  # training augmentation only
     p.n_train_windows_ = d["n_train_windows"]
     p._model64 = None

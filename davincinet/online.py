@@ -384,8 +384,8 @@ class OnlinePredictor:
             base = None
             if p.base_model_ is not None:  # the base filter runs in the tick, on the kept window
                 base = (base_window_mean(p.base_model_, pos[None], h)[0] - last) / p.pos_scale_
-            means = np.stack([last + p._mean_offsets(m[None, :, :r], None if base is None else base[None])[0]
-                              * p.pos_scale_ for m in raw])
+            means = np.stack([last + p._mean_offsets(m[None, :, :r], None if base is None else base[None], a)[0]
+                              * p.pos_scale_ for m, a in zip(raw, p._correction_scales())])
             traj, var = means.mean(axis=0), None
             if p.probabilistic:
                 var = (np.exp(np.clip(raw[..., r:], *LOGVAR_RANGE)) * p.pos_scale_ ** 2).mean(axis=0)

@@ -99,6 +99,8 @@ VARIANTS = {
 }
 SCENE_INPUTS = ("features", "frames", "keypoints")
 KEYPOINTS_IMAGE_SIZE = 64
+SHRINK_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
+"""Scales of the decoder's correction that ``shrink`` chooses from on the validation user."""
 _MC = ModelConfig  # the model's fields: the defaults of the parameters of the same names
 
 
@@ -198,6 +200,11 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         with seeds drawn from it) on the same inputs; the forecast is their mean,
         the covariance the mixture's (members' variances plus the spread of their
         means), the state probabilities their mean.
+    shrink : bool, default False
+        With ``select_s``: also choose, on the validation user, the factor (one of
+        :data:`SHRINK_GRID`) by which the decoder's correction is multiplied: 0 is
+        the base (or ``hold``), 1 the model as trained. It is chosen with the epoch,
+        at the ``select_s`` horizon, and applies to every step.
     epochs, batch_size, lr, weight_decay, patience :
         Adam with early stopping on the validation user's joint loss.
     train_stride, valid_stride : int
@@ -243,7 +250,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
                  step_weighting: str = "balanced",
                  state_residual: bool = _MC.state_residual, trajectory_series: str = "offsets",
                  angles: str = "sincos", base=None, select_s: float | None = None, rotate_deg: float = 0.0,
-                 ensemble: int = 1,
+                 ensemble: int = 1, shrink: bool = False,
                  epochs: int = 30, batch_size: int = 64, lr: float = 1e-3, weight_decay: float = 0.0,
                  patience: int = 5, train_stride: int = 1, valid_stride: int = 2, batch_chunk: int = 1,
                  estimator=None,
@@ -278,6 +285,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         self.select_s = select_s
         self.rotate_deg = rotate_deg
         self.ensemble = ensemble
+        self.shrink = shrink
         self.epochs = epochs
         self.batch_size = batch_size
         self.lr = lr
@@ -462,14 +470,21 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
             ratio = torch.as_tensor(ratio, dtype=raw.dtype, device=raw.device)
         return raw.cumsum(1) * ratio
 
-    def _mean_offsets(self, raw, base=None):
+    def _mean_offsets(self, raw, base=None, scale: float = 1.0):
         """Forecast offsets from the last observed position (``pos_scale_`` units), shape (B, H, r).
 
-        The decoder's means ``raw`` (B, H, r) as offsets (:meth:`_offsets`), plus the
-        base forecast's offsets ``base`` (B, H', r), H' >= H, when there is a base.
+        The decoder's means ``raw`` (B, H, r) as offsets (:meth:`_offsets`) times
+        ``scale`` (a member's ``correction_scales_`` entry), plus the base forecast's
+        offsets ``base`` (B, H', r), H' >= H, when there is a base.
         """
         off = self._offsets(raw)
+        if scale != 1.0:
+            off = off * scale
         return off if base is None else off + base[:, :off.shape[1]]
+
+    def _correction_scales(self) -> list:
+        """Each member's correction scale (1.0 for fits made before ``shrink`` existed)."""
+        return list(getattr(self, "correction_scales_", None) or [1.0] * len(self._members()))
 
     def _base_offsets(self, windows, horizon: int) -> np.ndarray | None:
         """The base forecast of ``windows`` as offsets from their last position, shape (N, horizon, r).
@@ -608,18 +623,22 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
             valid_tab, valid_base = table(valid, valid_beliefs, int(self.valid_stride), False)
 
         self.config_ = self._model_config(train)
-        self.models_, self.histories_ = [], []
+        self.models_, self.histories_, self.correction_scales_ = [], [], []
         for k in range(int(self.ensemble)):
-            model, hist = self._train_model(k, train_tab, train_base, valid_tab, valid_base, train.rate_hz)
+            model, hist, scale = self._train_model(k, train_tab, train_base, valid_tab, valid_base, train.rate_hz)
             self.models_.append(model)
             self.histories_.append(hist)
+            self.correction_scales_.append(scale)
         self.model_, self.history_ = self.models_[0], self.histories_[0]
         self.n_train_windows_ = len(train_tab)
         self._model64 = None
         return self
 
     def _train_model(self, member: int, train_tab: RowTable, train_base, valid_tab, valid_base, rate_hz: float):
-        """Train one model (ensemble member ``member``) on the row tables; returns it and its FitHistory.
+        """Train one model (ensemble member ``member``) on the row tables.
+
+        Returns the model, its FitHistory and the scale of its correction (1 unless
+        ``shrink`` chose another on the validation user).
 
         ``train_base`` / ``valid_base`` (N, H, r): the base forecast's offsets of each
         table window (None without a base). Member 0 draws its initial weights and
@@ -662,22 +681,29 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         pos_scale = torch.as_tensor(self.pos_scale_, dtype=f32, device=self.device)
         valid_fn = None
         if valid_tab is not None and select_mae:
-            def valid_fn():  # mean absolute error at select_s, mm
-                total, r = 0.0, len(self.target_names_)
+            grid = torch.as_tensor(SHRINK_GRID if self.shrink else (1.0,), dtype=f32, device=self.device)
+
+            def valid_fn():  # mean absolute error at select_s (mm), at the best scale of the correction
+                total, r = torch.zeros(len(grid), device=self.device), len(self.target_names_)
                 for idx, b in valid_batches():
                     raw = self._run(model, b, step + 1, decoders=("trajectory",))["trajectory"]
-                    pred = self._mean_offsets(raw[..., :r], b.get("base"))[:, step]
-                    total += float(((pred - b["y"][:, step]).abs() * pos_scale).sum())
-                return total / (len(valid_tab) * r)
+                    corr = self._offsets(raw[..., :r])[:, step]
+                    base = 0.0 if b.get("base") is None else b["base"][:, step]
+                    pred = base + grid[:, None, None] * corr  # (G, B, r)
+                    total += ((pred - b["y"][:, step]).abs() * pos_scale).sum(dim=(1, 2))
+                k = int(torch.argmin(total))
+                scales.append(float(grid[k]))
+                return float(total[k]) / (len(valid_tab) * r)
         elif valid_tab is not None:
             def valid_fn():
                 return sum(float(loss_fn(b)) * len(idx) for idx, b in valid_batches()) / len(valid_tab)
 
-        mae0 = None
+        mae0, scales = None, []
         if valid_fn is not None and select_mae and self.base_model_ is not None:
             model.eval()
             with torch.no_grad():
                 mae0 = valid_fn()  # the base forecast's own score: a candidate
+            scales.clear()
         hist = fit_module(model, batches=batches, loss_fn=loss_fn, valid_fn=valid_fn,
                           epochs=int(self.epochs), lr=self.lr, weight_decay=self.weight_decay,
                           patience=int(self.patience), seed=split_seed(self.random_state, "batches", *tag),
@@ -690,7 +716,8 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
                 model.trajectory.out.bias.zero_()
             hist.best_epoch = 0
         hist.valid_loss0 = mae0
-        return model.cpu().eval(), hist
+        scale = scales[hist.best_epoch - 1] if scales and hist.best_epoch > 0 else 1.0
+        return model.cpu().eval(), hist, scale
 
     def _model_config(self, train: TrialSet) -> ModelConfig:
         v = self._variant()
@@ -760,8 +787,8 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         out = self._forecast(windows, horizon, TRAJECTORY)
         r = len(self.target_names_)
         raw, last = out["trajectory"], out["last"]  # raw: (M, N, H, r or 2r), M members
-        means = np.stack([last[:, None, :] + self._mean_offsets(m[..., :r], out["base"]) * self.pos_scale_
-                          for m in raw])
+        means = np.stack([last[:, None, :] + self._mean_offsets(m[..., :r], out["base"], a) * self.pos_scale_
+                          for m, a in zip(raw, self._correction_scales())])
         mean, var = means.mean(axis=0), None
         if self.probabilistic:  # the mixture's variance: members' variances plus their means' spread
             var = (np.exp(np.clip(raw[..., r:], *LOGVAR_RANGE)) * self.pos_scale_ ** 2).mean(axis=0)

@@ -84,3 +84,5 @@ def test_data_check_jigsaws(jigsaws_path, capsys):
 def test_console_entry_point_lists_methods():
     r = subprocess.run([sys.executable, "-m", "benchmarks.cli", "methods"], capture_output=True, text=True)
     assert r.returncode == 0 and "persist-oracle" in r.stdout and "ORACLE" in r.stdout
+    lines = {ln.split()[0]: ln for ln in r.stdout.splitlines() if ln.strip()}
+    assert "[per seed]" in lines["gru"] and "[per seed]" not in lines["kf-singer"]

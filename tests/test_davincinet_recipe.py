@@ -12,7 +12,7 @@ from dvbase.kalman import KalmanPredictor
 from dvbase.reference import HoldPredictor, PriorPredictor
 from davincinet.augment import SceneRotation, random_rotations, rotate_columns, rotate_euler, vector_columns
 from davincinet.base import base_window_mean, make_base
-from davincinet.predictors import DaVinciNetPredictor
+from davincinet.predictors import SHRINK_GRID, DaVinciNetPredictor
 from davincinet.training import trajectory_loss
 
 TINY = dict(variant="kin", kin_hidden=8, decoder_hidden=12, epochs=2, batch_size=32, t_obs=10, horizon=5,
@@ -177,3 +177,16 @@ def test_rotation_augmentation_trains_deterministically(data, windows):
     c = DaVinciNetPredictor(random_state=1, **TINY).fit(train, valid)
     np.testing.assert_array_equal(a.predict_trajectory(windows, 5).mean, b.predict_trajectory(windows, 5).mean)
     assert not np.allclose(a.predict_trajectory(windows, 5).mean, c.predict_trajectory(windows, 5).mean)
+
+
+def test_shrink_scales_the_correction_chosen_on_validation(data, windows):
+    train, valid, _ = data
+    pred = DaVinciNetPredictor(base="kf-singer", select_s=0.3, shrink=True, lr=3e-3, epochs=3, **{
+        k: v for k, v in TINY.items() if k != "epochs"}).fit(train, valid)
+    (a,) = pred.correction_scales_
+    assert a in SHRINK_GRID
+    base = KalmanPredictor().fit(train, valid).predict_trajectory(windows, 5).mean
+    shrunk = pred.predict_trajectory(windows, 5).mean
+    pred.correction_scales_ = [1.0]
+    full = pred.predict_trajectory(windows, 5).mean
+    np.testing.assert_allclose(shrunk - base, a * (full - base), atol=1e-9)
