@@ -295,6 +295,23 @@ def prediction_sample(windows, forecasts: dict, rate_hz: float) -> dict:
     return out
 
 
+def training_curves(pred) -> list:
+    """The training histories of a fitted learned predictor, one per trained net (ensemble member).
+
+    Parameters
+    ----------
+    pred : Predictor
+
+    Returns
+    -------
+    list of dict
+        :meth:`davincinet.training.FitHistory.to_dict` of ``histories_`` (or of
+        ``history_``); empty for a predictor that trains no net.
+    """
+    hists = getattr(pred, "histories_", None) or [getattr(pred, "history_", None)]
+    return [h.to_dict() for h in hists if hasattr(h, "to_dict")]
+
+
 def run_job(job: Job, data: FoldData, cache_dir=None) -> JobResult:
     """Fit (or load), forecast every window of the held-out user, score every horizon.
 
@@ -317,6 +334,9 @@ def run_job(job: Job, data: FoldData, cache_dir=None) -> JobResult:
         cache = ModelCache(cache_dir)
         pred, info["cache"] = fitted_predictor(job, data, cache)
         t1 = time.perf_counter()
+        training = training_curves(pred)
+        if training:
+            info["training"] = training
         windows = make_windows(data.test, t_obs=job.t_obs, horizon=max(job.horizons))
         if len(windows) == 0:
             raise ValueError(f"user {job.fold} has no window of {job.t_obs} + {max(job.horizons)} rows")

@@ -286,3 +286,7 @@ def test_gru_with_tiny_settings_runs_once_per_seed(tmp_path):
     assert len(by_seed[0]) == len(by_seed[1]) > 0 and by_seed[0] != by_seed[1]
     assert len(list((out / "cache" / "models").iterdir())) == 3  # one fit per seed, and hold's
     assert "| gru (2 seeds) |" in (out / "tables" / "table2.md").read_text()
+    # a learned job records its training curve (one per net); a filter's job has none
+    (curve,) = man["jobs"]["gru/B/seed0"]["training"]
+    assert len(curve["valid_loss"]) == 1 and curve["best_epoch"] in (0, 1)
+    assert "training" not in man["jobs"]["hold/B"]

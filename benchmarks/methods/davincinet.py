@@ -6,6 +6,15 @@ the synthetic set: small layers, a stride over the training windows, few epochs)
 100 RoI features, T_obs = H = 20) and frozen EfficientNet-Lite0 frame features (the
 paper's came from a pretrained VGG-16, whose weights are not shipped). For the synthetic
 data, docs/davincinet-synthetic.toml trains the small-cnn end to end instead.
+
+The paper does not fix a training recipe. The ``paper`` preset of the trajectory rows
+(``davincinet-kin``, ``davincinet-scene``, ``davincinet``) uses the one that generalises
+across users on JIGSAWS (:data:`RECIPE`, measured in docs/davincinet.md): the decoder
+corrects the tuned ``kf-singer`` forecast and starts as it, the epoch and the scale of
+the correction are chosen on the validation user's 1-s MAE, an L1 loss, a low learning
+rate, and no camera-frame orientation among the inputs. ``davincinet-kin-literal`` is
+the recipe this code had before (no base, squared error, Euler angles as sine and
+cosine, the epoch of the lowest joint validation loss), reported beside it.
 """
 
 from davincinet.fusion import FusionKVE
@@ -18,17 +27,22 @@ QUICK = dict(kin_hidden=16, scene_hidden=16, roi_hidden=16, decoder_hidden=32, s
              patience=2, train_stride=10, valid_stride=10, estimator_crossfit=2, progress=False)
 PAPER = dict(epochs=20, batch_size=128, lr=2e-3, patience=4, train_stride=2, valid_stride=4,
              estimator_crossfit=2)
+RECIPE = dict(base="kf-singer", select_s=1.0, shrink=True, trajectory_norm="l1", lr=2e-4, weight_decay=1e-4,
+              angles="drop", epochs=20, patience=5)
+"""The training recipe of the trajectory rows' ``paper`` preset (the architecture is the paper's)."""
 PAPER_VISION = dict(backbone="efficientnet-lite0")  # frozen ImageNet features (the paper: VGG-16's)
 QUICK_ESTIMATOR = dict(hidden=16, levels=4, epochs=6, lr=1e-2, patience=2, batch_size=8)
 PAPER_ESTIMATOR = dict(hidden=32, levels=5, dropout=0.3, epochs=60, lr=3e-3, patience=10, batch_size=4)
 
 
-def _presets(variant: str, modalities=None, vision: bool = True) -> dict:
+def _presets(variant: str, modalities=None, vision: bool = True, recipe: bool = False) -> dict:
     out = {}
     for name, base, est in (("quick", QUICK, QUICK_ESTIMATOR), ("paper", PAPER, PAPER_ESTIMATOR)):
         params = {"variant": variant, **base}
         if vision and name == "paper":
             params.update(PAPER_VISION)
+        if recipe and name == "paper":
+            params.update(RECIPE)
         if modalities is not None:
             params["estimator"] = FusionKVE(modalities=modalities, **est)
         out[name] = params
@@ -38,15 +52,19 @@ def _presets(variant: str, modalities=None, vision: bool = True) -> dict:
 register(MethodSpec(
     "davincinet-kin", DaVinciNetPredictor,
     "daVinciNet on kinematics only: trajectory and state decoders on H_kin, history from Fusion-K",
+    presets=_presets("kin", ("kinematics",), vision=False, recipe=True)))
+register(MethodSpec(
+    "davincinet-kin-literal", DaVinciNetPredictor,
+    "davincinet-kin trained as before the recipe: no base, squared error, joint-loss epoch, sin/cos Euler angles",
     presets=_presets("kin", ("kinematics",), vision=False)))
 register(MethodSpec(
     "davincinet-scene", DaVinciNetPredictor,
     "daVinciNet trajectory decoder on {H_scene, H_kin}",
-    needs=("video",), presets=_presets("scene")))
+    needs=("video",), presets=_presets("scene", recipe=True)))
 register(MethodSpec(
     "davincinet", DaVinciNetPredictor,
     "full daVinciNet: both decoders on Q = {H_scene, H_RoI, H_kin}, state history from Fusion-KVE",
-    needs=("video",), presets=_presets("full", KVE)))
+    needs=("video",), presets=_presets("full", KVE, recipe=True)))
 register(MethodSpec(
     "davincinet-state-q", DaVinciNetPredictor,
     "daVinciNet state decoder on Q only (no estimator history)",
