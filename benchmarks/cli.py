@@ -11,7 +11,7 @@
     dvbench data check PATH|synthetic
     dvbench data synth OUT
     dvbench perf TARGET
-    dvbench study users [--dataset ...] [--preset quick|paper] [--methods M ...] [--seeds 0,1,2]
+    dvbench study users [--dataset ...] [--preset quick|paper] [--methods M ...] [--seeds 0,1,2] [--jobs N]
                         [--folds B,C] [--max-users N] [--out DIR] [--resume] [--device cpu]
                         [--config FILE.toml] [-q]
 
@@ -93,7 +93,7 @@ def _cmd_study_users(args) -> int:
 
     cli = {"preset": args.preset, "dataset": args.dataset, "methods": _split_list(args.methods) or None,
            "folds": _split_list(args.folds) or None, "seeds": args.seeds, "out": args.out,
-           "resume": args.resume, "device": args.device}
+           "resume": args.resume, "device": args.device, "jobs": args.jobs}
     t0 = time.time()
     try:
         config = resolve_config(cli, args.config)
@@ -260,6 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--resume", action="store_true", default=None,
                    help="continue the study in --out, skipping finished jobs")
     u.add_argument("--device", help="torch device for methods that have one (default cpu)")
+    u.add_argument("--jobs", type=int, help="parallel jobs on this machine (joblib workers; default 1)")
     u.add_argument("--config", help="a TOML file of `dvbench run` options ([synthetic], [method_params.NAME]); "
                                     "the horizons are fixed at 0.5, 1 and 2 s")
     u.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no table")

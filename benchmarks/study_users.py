@@ -345,6 +345,23 @@ def _study_json(plan: StudyPlan, status: str, failed: dict) -> str:
                        "failed": failed}, indent=2, default=str) + "\n"
 
 
+def _paired(sj, fold, steps) -> tuple:
+    return sj, run_study_job(sj, fold, steps)
+
+
+def _run_jobs(pending: list, folds: dict, steps, n_jobs: int):
+    """``(job, record)`` of every pending job: in this process, or in ``n_jobs`` joblib workers
+    (records in completion order, each written by the driver as it arrives)."""
+    if n_jobs <= 1 or len(pending) <= 1:
+        for sj in pending:
+            yield _paired(sj, folds[sj.job.fold], steps)
+        return
+    from joblib import Parallel, delayed
+
+    yield from Parallel(n_jobs=n_jobs, return_as="generator_unordered")(
+        delayed(_paired)(sj, folds[sj.job.fold], steps) for sj in pending)
+
+
 def execute_study(plan: StudyPlan) -> tuple:
     """Run the plan's unfinished jobs, then write ``users.csv``, ``users.md`` and the figure.
 
@@ -367,8 +384,7 @@ def execute_study(plan: StudyPlan) -> tuple:
     bar = tqdm(total=len(plan.jobs), initial=len(plan.jobs) - len(pending), desc="jobs", unit="job",
                disable=not plan.progress, dynamic_ncols=True)
     try:
-        for sj in pending:
-            rec = run_study_job(sj, folds[sj.job.fold], plan.steps)
+        for sj, rec in _run_jobs(pending, folds, plan.steps, int(plan.config.jobs)):
             atomic_write_text(job_file(out, sj), json.dumps(rec, indent=1, default=str) + "\n")
             if rec.get("error") is not None:
                 failed[sj.name] = rec["error"]

@@ -173,3 +173,11 @@ def test_resume_refuses_a_different_study(study, config_file, capsys):
                  "--out", str(study), "--resume"]) == 2
     err = capsys.readouterr().err.strip()
     assert "holds a different study (it differs in preset)" in err and len(err.splitlines()) == 1
+
+
+def test_parallel_jobs_give_the_same_csv(study, config_file, tmp_path):
+    out = tmp_path / "par"
+    rc = main(["study", "users", "-q", "--config", config_file, "--methods", *METHODS, "--folds", ",".join(FOLDS),
+               "--out", str(out), "--jobs", "2"])
+    assert rc == 0
+    assert (out / "users.csv").read_text() == (study / "users.csv").read_text()
