@@ -1,4 +1,4 @@
-"""Training augmentation that is physically valid in the camera frame: small rotations of the scene.
+"""Training augmentation that is physically valid in the camera frame: rotations of the scene, time jitter.
 
 A setup's camera looks at the workspace from its own angle, so a new user's
 trajectories are, to first order, the training users' seen from a slightly turned
@@ -15,6 +15,11 @@ to every 3-vector it holds:
 Columns are found by name (:func:`vector_columns`), so any data in the JIGSAWS
 naming works; data without such columns gets a clear error rather than a silent
 partial rotation.
+
+Time jitter resamples a training window at a random pace (the same motion, a little
+faster or slower): :func:`interpolate_rows` reads rows at fractional positions
+(:meth:`~davincinet.inputs.RowTable.warped_rows`), Euler angles the short way
+round, and velocities (:func:`velocity_columns`) are multiplied by the pace.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import re
 import numpy as np
 
 VELOCITY_PREFIXES = (("vx", "vy", "vz"), ("wx", "wy", "wz"))
+VELOCITY_NAME = re.compile(r"^[vw][xyz]\d+$")
 EULER_PREFIXES = ("ex", "ey", "ez")
 POSITION_PREFIXES = ("x", "y", "z")
 
@@ -127,6 +133,43 @@ def rotate_euler(x: np.ndarray, triples, R: np.ndarray) -> np.ndarray:
         tool = Rotation.from_euler("xyz", out[..., idx].reshape(B * T, 3)).as_matrix()
         out[..., idx] = Rotation.from_matrix(Rb @ tool).as_euler("xyz").reshape(B, T, 3)
     return out
+
+
+def velocity_columns(names) -> list[int]:
+    """Indices of the linear and rotational velocity columns (``vx1`` ... ``wz2``) of ``names``."""
+    return [i for i, n in enumerate(names) if VELOCITY_NAME.match(n)]
+
+
+def interpolate_rows(rows: np.ndarray, at: np.ndarray, angle_columns=()) -> np.ndarray:
+    """Rows of ``rows`` at fractional positions, linearly interpolated.
+
+    Parameters
+    ----------
+    rows : ndarray, shape (R, ...)
+        Per-row values (float).
+    at : ndarray, shape (B, T)
+        Fractional row positions in [0, R - 1].
+    angle_columns : sequence of int
+        Columns (of the last axis) holding angles in radians: interpolated the
+        short way round, the result wrapped to [-pi, pi).
+
+    Returns
+    -------
+    ndarray, shape (B, T, ...)
+        In the dtype of ``rows``; at whole positions exactly those rows.
+    """
+    lo = np.floor(at).astype(np.int64)
+    hi = np.minimum(lo + 1, len(rows) - 1)
+    w = (at - lo).reshape(at.shape + (1,) * (rows.ndim - 1))
+    a = np.asarray(rows[lo], dtype=np.float64)
+    d = np.asarray(rows[hi], dtype=np.float64) - a
+    cols = list(angle_columns)
+    if cols:
+        d[..., cols] = (d[..., cols] + np.pi) % (2 * np.pi) - np.pi
+    out = a + w * d
+    if cols:  # wrapped where interpolated; a whole position keeps its row exactly
+        out[..., cols] = np.where(w == 0, a[..., cols], (out[..., cols] + np.pi) % (2 * np.pi) - np.pi)
+    return out.astype(rows.dtype, copy=False)
 
 
 class SceneRotation:

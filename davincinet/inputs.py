@@ -288,6 +288,41 @@ class RowTable:
         """
         return self.starts[idx, None] + self.t_obs + np.arange(horizon)
 
+    def warped_rows(self, idx, horizon: int, speed) -> tuple:
+        """Fractional rows of windows ``idx`` resampled at ``speed`` times the recorded pace.
+
+        The last observed row stays where it is; the observed rows are ``speed`` rows
+        apart before it and the future ones after it, so a window at speed 1.2 covers
+        what a surgeon 20 % faster would have done in its 2 + 2 s. A speed is lowered
+        where the window's trial has no rows left for it (it never drops below 1,
+        since the windows were made with ``t_obs + horizon`` rows).
+
+        Parameters
+        ----------
+        idx : ndarray of int, shape (B,)
+        horizon : int
+        speed : ndarray, shape (B,)
+            Wanted speeds (> 0).
+
+        Returns
+        -------
+        observed : ndarray, shape (B, t_obs)
+        future : ndarray, shape (B, horizon)
+            Global fractional rows, inside each window's trial.
+        speed : ndarray, shape (B,)
+            The speeds used.
+        """
+        idx = np.asarray(idx)
+        T = self.t_obs
+        last = self.starts[idx] + T - 1
+        trial = np.searchsorted(self.offsets, self.starts[idx], side="right") - 1
+        ends = np.append(self.offsets[1:], len(self.states)) - 1  # last row of each trial
+        room = np.minimum((last - self.offsets[trial]) / max(T - 1, 1), (ends[trial] - last) / max(horizon, 1))
+        s = np.minimum(np.asarray(speed, dtype=np.float64), room)
+        observed = last[:, None] - s[:, None] * np.arange(T - 1, -1, -1)
+        future = last[:, None] + s[:, None] * np.arange(1, horizon + 1)
+        return observed, future, s
+
 
 def displacement_scale(pos_rows: np.ndarray, offsets: np.ndarray, lengths: np.ndarray, horizon: int,
                        min_scale: float = 1e-3) -> np.ndarray:

@@ -45,11 +45,11 @@ from sklearn.base import clone
 from dvbase.data import TrialSet, make_windows
 from dvbase.forecast import STATE, TRAJECTORY, JointPredictor, StateForecast, TrajectoryForecast
 
-from .augment import SceneRotation, random_rotations
-from .base import SHARED, TorchPredictor, add_input_noise, check_video, float64_copy, make_base
+from .augment import SceneRotation, interpolate_rows, random_rotations, velocity_columns
+from .base import SHARED, TorchPredictor, add_input_noise, base_window_mean, check_video, float64_copy, make_base
 from .fusion import FusionKVE
-from .inputs import (InputLayout, RowTable, Standardizer, check_finite, concat_rows, displacement_scale,
-                     expand_angles, step_scale, trial_offsets)
+from .inputs import (EULER_NAME, InputLayout, RowTable, Standardizer, check_finite, concat_rows,
+                     displacement_scale, expand_angles, step_scale, trial_offsets)
 from .encoders import KeypointCNN
 from .model import DaVinciNet, ModelConfig
 from .training import (LOGVAR_RANGE, chunked_batches, fit_module, limit_threads, seed_torch, split_seed,
@@ -195,6 +195,14 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         Training augmentation: turn each training window by a random rotation of
         up to this many degrees (:mod:`davincinet.augment`: positions, velocities
         and Euler orientations alike).
+    time_jitter : float, default 0.0
+        Training augmentation: resample each training window at a pace drawn
+        uniformly in [1 - time_jitter, 1 + time_jitter] (the same motion a little
+        slower or faster; :meth:`~davincinet.inputs.RowTable.warped_rows`):
+        positions, kinematics and beliefs interpolated between rows, velocities
+        multiplied by the pace, labels and frames from the nearest row, and the base
+        forecast made again on the resampled window (so the base must be ``hold`` or
+        a window-mode Kalman filter).
     ensemble : int, default 1
         Train this many models (the first with this ``random_state``, the others
         with seeds drawn from it) on the same inputs; the forecast is their mean,
@@ -250,6 +258,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
                  step_weighting: str = "balanced",
                  state_residual: bool = _MC.state_residual, trajectory_series: str = "offsets",
                  angles: str = "sincos", base=None, select_s: float | None = None, rotate_deg: float = 0.0,
+                 time_jitter: float = 0.0,
                  ensemble: int = 1, shrink: bool = False,
                  epochs: int = 30, batch_size: int = 64, lr: float = 1e-3, weight_decay: float = 0.0,
                  patience: int = 5, train_stride: int = 1, valid_stride: int = 2, batch_chunk: int = 1,
@@ -284,6 +293,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         self.base = base
         self.select_s = select_s
         self.rotate_deg = rotate_deg
+        self.time_jitter = time_jitter
         self.ensemble = ensemble
         self.shrink = shrink
         self.epochs = epochs
@@ -360,6 +370,8 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
             raise ValueError(f"step_weighting must be 'balanced' or 'none', got {self.step_weighting!r}")
         if not self.rotate_deg >= 0:
             raise ValueError(f"rotate_deg must be >= 0, got {self.rotate_deg!r}")
+        if not 0 <= self.time_jitter < 1:
+            raise ValueError(f"time_jitter must be in [0, 1), got {self.time_jitter!r}")
         if self.select_s is not None and not self.select_s > 0:
             raise ValueError(f"select_s must be None or > 0 seconds, got {self.select_s!r}")
         make_base(self.base)  # an unknown base is an error before anything trains
@@ -425,32 +437,78 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
             arrays["roi"] = concat_rows(trials, lambda t: t.features[self._roi_key])
         return arrays
 
-    def _batch(self, table: RowTable, idx, horizon: int, dtype, targets: bool) -> dict:
-        """Tensors of windows ``idx`` of ``table`` (and their training targets)."""
+    def _batch(self, table: RowTable, idx, horizon: int, dtype, targets: bool, speed=None) -> dict:
+        """Tensors of windows ``idx`` of ``table`` (and their training targets).
+
+        With ``speed`` (B,), each window is resampled at that pace (``time_jitter``):
+        rows are read at fractional positions (:meth:`RowTable.warped_rows`),
+        continuous inputs interpolated, labels and frames from the nearest row. The
+        batch then also holds the observed positions ``pos`` (B, T, r), mm, and, when
+        the table has them, the raw kinematics ``kin_raw`` (B, T, l).
+        """
         dev = self.device
-        obs = table.observed_rows(idx)
         A = table.arrays
-        pos = A["pos"][obs]
+        if speed is None:
+            obs = table.observed_rows(idx)
+            fut = table.future_rows(idx, horizon) if targets else None
+
+            def take(name, rows):
+                return A[name][rows]
+            near_obs, near_fut = obs, fut
+        else:
+            obs, fut, speed = table.warped_rows(idx, horizon, speed)
+            angle_cols = self._angle_columns()
+
+            def take(name, rows):
+                out = interpolate_rows(A[name], rows, angle_cols.get(name, ()))
+                vel = self._velocity_index_.get(name)
+                if vel:  # a faster pace moves faster: velocities times the pace
+                    out[..., vel] = self._scaled_velocity(name, out[..., vel], speed)
+                return out
+            near_obs, near_fut = np.rint(obs).astype(np.int64), np.rint(fut).astype(np.int64)
+        pos = take("pos", obs)
         last = pos[:, -1]
         batch = {
-            "kin": torch.as_tensor(A["kin"][obs], dtype=dtype, device=dev),
+            "kin": torch.as_tensor(take("kin", obs), dtype=dtype, device=dev),
             "target_hist": torch.as_tensor(self._target_history(pos), dtype=dtype, device=dev),
             "last": last,
         }
+        if speed is not None:
+            batch["pos"] = pos
+            if "kin_raw" in A:
+                batch["kin_raw"] = take("kin_raw", obs)
         if "beliefs" in A:
-            batch["state_hist"] = torch.as_tensor(A["beliefs"][obs], dtype=dtype, device=dev)
+            batch["state_hist"] = torch.as_tensor(take("beliefs", obs), dtype=dtype, device=dev)
         for name in ("scene", "roi"):
             if name in A:  # each distinct row once: windows of a batch overlap
-                uniq, inv = np.unique(obs, return_inverse=True)
+                uniq, inv = np.unique(near_obs, return_inverse=True)
                 rows = torch.as_tensor(np.asarray(A[name][uniq]), device=dev)
                 batch[f"{name}_rows"] = rows if rows.dtype == torch.uint8 else rows.to(dtype)
-                batch[f"{name}_index"] = torch.as_tensor(inv.reshape(obs.shape), device=dev)
+                batch[f"{name}_index"] = torch.as_tensor(inv.reshape(near_obs.shape), device=dev)
         if targets:
-            fut = table.future_rows(idx, horizon)
-            batch["y"] = torch.as_tensor((A["pos"][fut] - last[:, None]) / self.pos_scale_, dtype=dtype,
+            batch["y"] = torch.as_tensor((take("pos", fut) - last[:, None]) / self.pos_scale_, dtype=dtype,
                                          device=dev)
-            batch["labels"] = torch.as_tensor(table.states[fut], device=dev)
+            batch["labels"] = torch.as_tensor(table.states[near_fut], device=dev)
         return batch
+
+    def _angle_columns(self) -> dict:
+        """Euler-angle columns of the ``kin_raw`` rows and, with ``angles="raw"``, of ``kin``."""
+        names = self.layout_.kinematic_names
+        ang = [i for i, n in enumerate(names) if EULER_NAME.match(n)]
+        return {"kin_raw": ang, "kin": ang if self.angles == "raw" else ()}
+
+    def _scaled_velocity(self, name: str, v: np.ndarray, speed: np.ndarray) -> np.ndarray:
+        """Velocity columns ``v`` (B, T, c) of array ``name`` at ``speed`` (B,) times the pace.
+
+        ``kin`` is standardised, ``(x - m) / s``, so its velocities become
+        ``speed * x' + (speed - 1) m / s``; ``kin_raw`` is as recorded.
+        """
+        k = speed[:, None, None]
+        if name == "kin_raw":
+            return v * k
+        cols = self._velocity_index_["kin"]
+        m, s = self.kin_scaler_.mean[cols], self.kin_scaler_.std[cols]
+        return v * k + (k - 1.0) * (m / s)
 
     def _target_history(self, pos: np.ndarray) -> np.ndarray:
         """The trajectory decoder's target series from observed positions (B, T, r) in mm."""
@@ -499,7 +557,10 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
     def _rotate(self, batch: dict, table: RowTable, idx, rng: np.random.Generator) -> None:
         """Turn each training window of ``batch`` by a random rotation (:mod:`davincinet.augment`), in place."""
         R = random_rotations(len(idx), float(self.rotate_deg), rng)
-        raw = self.rotation_.kinematics(table.arrays["kin_raw"][table.observed_rows(idx)], R)
+        raw = batch.pop("kin_raw", None)  # resampled rows, with time jitter
+        if raw is None:
+            raw = table.arrays["kin_raw"][table.observed_rows(idx)]
+        raw = self.rotation_.kinematics(raw, R)
         B, T = raw.shape[:2]
         names = self.layout_.kinematic_names
         kin = self.kin_scaler_(expand_angles(raw.reshape(B * T, -1), names, self.angles)).reshape(B, T, -1)
@@ -606,6 +667,11 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         self.rotation_ = None
         if self.rotate_deg > 0:
             self.rotation_ = SceneRotation(train.kinematic_names, train.target_names)
+        if self.time_jitter > 0 and self.base_model_ is not None:
+            base_window_mean(self.base_model_, train[0].targets[None, :2], 1)  # a clear error for another base
+        names = list(train.kinematic_names)
+        kept = names if self.angles == "raw" else [n for n in names if not EULER_NAME.match(n)]
+        self._velocity_index_ = {"kin": velocity_columns(kept), "kin_raw": velocity_columns(names)}
 
         def table(trials, beliefs, stride, augment):
             w = make_windows(trials, t_obs=self.t_obs, horizon=self.horizon, stride=stride)
@@ -660,9 +726,17 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
                 b["base"] = torch.as_tensor(base[idx], device=self.device)
             return b
 
+        jitter = float(self.time_jitter)
+
         def batches(rng):
             for idx in chunked_batches(len(train_tab), bs, int(self.batch_chunk), rng):
-                b = with_base(self._batch(train_tab, idx, H, f32, targets=True), train_base, idx)
+                speed = None if jitter == 0 else rng.uniform(1.0 - jitter, 1.0 + jitter, len(idx))
+                b = self._batch(train_tab, idx, H, f32, targets=True, speed=speed)
+                if speed is None:
+                    with_base(b, train_base, idx)
+                elif self.base_model_ is not None:  # the base forecast of the resampled window
+                    base = (base_window_mean(self.base_model_, b["pos"], H) - b["last"][:, None]) / self.pos_scale_
+                    b["base"] = torch.as_tensor(base, dtype=f32, device=self.device)
                 if self.rotation_ is not None:
                     self._rotate(b, train_tab, idx, rng)
                 b["kin"] = add_input_noise(b["kin"], noise, rng)

@@ -10,8 +10,10 @@ from dvbase.data import make_windows
 from dvbase.data.jigsaws import kinematic_names
 from dvbase.kalman import KalmanPredictor
 from dvbase.reference import HoldPredictor, PriorPredictor
-from davincinet.augment import SceneRotation, random_rotations, rotate_columns, rotate_euler, vector_columns
+from davincinet.augment import (SceneRotation, interpolate_rows, random_rotations, rotate_columns, rotate_euler,
+                               vector_columns)
 from davincinet.base import base_window_mean, make_base
+from davincinet.inputs import RowTable
 from davincinet.predictors import SHRINK_GRID, DaVinciNetPredictor
 from davincinet.training import trajectory_loss
 
@@ -190,3 +192,61 @@ def test_shrink_scales_the_correction_chosen_on_validation(data, windows):
     pred.correction_scales_ = [1.0]
     full = pred.predict_trajectory(windows, 5).mean
     np.testing.assert_allclose(shrunk - base, a * (full - base), atol=1e-9)
+
+
+# ------------------------------------------------------------------ time jitter
+def test_interpolate_rows_is_exact_at_rows_and_wraps_angles():
+    rows = np.array([[0.0, np.pi - 0.1], [2.0, -np.pi + 0.1], [4.0, 0.0]])
+    out = interpolate_rows(rows, np.array([[0.0, 0.5, 1.0, 1.25]]), angle_columns=[1])
+    np.testing.assert_allclose(out[0, :, 0], [0.0, 1.0, 2.0, 2.5])
+    assert abs(abs(out[0, 1, 1]) - np.pi) < 1e-12  # the short way round, not through 0
+    np.testing.assert_array_equal(out[0, [0, 2]], rows[[0, 1]])
+
+
+def test_warped_rows_stay_in_their_trial(data):
+    pred = DaVinciNetPredictor(**TINY).fit(data[0], data[1])
+    w = make_windows(data[0], t_obs=10, horizon=5, stride=3)
+    arrays = pred._row_arrays(data[0], None)
+    tab = RowTable.build(data[0], w.trial_index, w.t, 10, arrays)
+    idx = np.arange(len(tab))
+    obs, fut, s = tab.warped_rows(idx, 5, np.full(len(idx), 1.4))
+    start = tab.offsets[w.trial_index]
+    end = np.append(tab.offsets[1:], len(tab.states))[w.trial_index] - 1
+    assert (obs >= start[:, None] - 1e-9).all() and (fut <= end[:, None] + 1e-9).all()
+    assert (s >= 1.0).all() and (s <= 1.4).all() and (s < 1.4).any()  # lowered at the trials' ends
+    np.testing.assert_array_equal(obs[:, -1], tab.starts + 9)  # the last observed row stays
+    # at pace 1 the resampled batch is the recorded one
+    plain = pred._batch(tab, idx[:7], 5, torch.float64, targets=True)
+    warped = pred._batch(tab, idx[:7], 5, torch.float64, targets=True, speed=np.ones(7))
+    for key in ("kin", "target_hist", "y", "labels"):
+        assert torch.equal(plain[key], warped[key]), key
+
+
+def test_time_jitter_scales_velocities_with_the_pace(data):
+    pred = DaVinciNetPredictor(angles="drop", **TINY).fit(data[0], data[1])
+    w = make_windows(data[0], t_obs=10, horizon=5, stride=50)
+    tab = RowTable.build(data[0], w.trial_index, w.t, 10, pred._row_arrays(data[0], None))
+    idx = np.arange(min(len(tab), 5))
+    speed = np.full(len(idx), 1.0)
+    obs, _, used = tab.warped_rows(idx, 5, speed * 1.2)
+    assert (used > 1.0).any()
+    fast = pred._batch(tab, idx, 5, torch.float64, targets=False, speed=speed * 1.2)
+    vel = pred._velocity_index_["kin"]
+    assert len(vel) == 12  # v and w of both arms
+    m, sd = pred.kin_scaler_.mean[vel], pred.kin_scaler_.std[vel]
+    raw = interpolate_rows(tab.arrays["kin"], obs)[..., vel] * sd + m  # recorded velocities there
+    got = fast["kin"].numpy()[..., vel] * sd + m
+    np.testing.assert_allclose(got, used[:, None, None] * raw, rtol=1e-5, atol=1e-4)
+
+
+def test_time_jitter_trains_deterministically_and_needs_a_window_base(data, windows):
+    train, valid, _ = data
+    a = DaVinciNetPredictor(time_jitter=0.2, base="kf-singer", random_state=2, **TINY).fit(train, valid)
+    b = DaVinciNetPredictor(time_jitter=0.2, base="kf-singer", random_state=2, **TINY).fit(train, valid)
+    c = DaVinciNetPredictor(base="kf-singer", random_state=2, **TINY).fit(train, valid)
+    np.testing.assert_array_equal(a.predict_trajectory(windows, 5).mean, b.predict_trajectory(windows, 5).mean)
+    assert not np.allclose(a.predict_trajectory(windows, 5).mean, c.predict_trajectory(windows, 5).mean)
+    with pytest.raises(ValueError, match="window-mode Kalman filter"):
+        DaVinciNetPredictor(time_jitter=0.2, base=KalmanPredictor(filtering="stream"), **TINY).fit(train, valid)
+    with pytest.raises(ValueError, match=r"time_jitter must be in \[0, 1\)"):
+        DaVinciNetPredictor(time_jitter=1.5, **TINY).fit(train, valid)
