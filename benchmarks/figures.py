@@ -359,6 +359,65 @@ def fig_trajectory(samples: dict, fold: str, manifest, methods) -> Figure | None
     return fig
 
 
+def fig_training(manifest, methods) -> Figure | None:
+    """Validation score against epoch of every learned job (the manifest's ``training`` records).
+
+    One panel per learned method, one line per fold and seed (per ensemble member),
+    epoch 0 being the untrained model where the method scored it (a net that starts
+    as its base forecast); a dot marks the epoch kept. It shows whether training
+    generalises to the validation user (a best epoch after the first) or memorises
+    the training users (lowest at the start, then rising).
+
+    Parameters
+    ----------
+    manifest : dict
+        The run's ``manifest.json``.
+    methods : list of str
+        Methods in table order.
+
+    Returns
+    -------
+    Figure or None
+        None when no job trained a net.
+    """
+    by_method: dict = {}
+    for name, info in sorted(manifest.get("jobs", {}).items()):
+        for k, h in enumerate((info or {}).get("training") or []):
+            if h.get("valid_loss"):
+                by_method.setdefault(name.split("/")[0], []).append((name, k, h))
+    shown = [m for m in methods if m in by_method]
+    if not shown:
+        return None
+    ncol = min(3, len(shown))
+    nrow = -(-len(shown) // ncol)
+    fig = Figure(figsize=(4.2 * ncol, 3.0 * nrow + 0.4))
+    for i, m in enumerate(shown):
+        ax = fig.add_subplot(nrow, ncol, i + 1)
+        runs = by_method[m]
+        folds = sorted({name.split("/")[1] for name, _, _ in runs})
+        colours = dict(zip(folds, _colours(len(folds))))
+        for name, k, h in runs:
+            v = list(h["valid_loss"])
+            epochs = list(range(1, len(v) + 1))
+            if h.get("valid_loss0") is not None:
+                v, epochs = [h["valid_loss0"]] + v, [0] + epochs
+            c = colours[name.split("/")[1]]
+            ax.plot(epochs, v, color=c, lw=1.0, alpha=0.8)
+            best = int(h.get("best_epoch", 0))
+            if best in epochs:
+                ax.plot([best], [v[epochs.index(best)]], "o", color=c, ms=4)
+        for f in folds:
+            ax.plot([], [], color=colours[f], label=f"held out {f}")
+        ax.set_title(f"{m} ({len(runs)} curves)", fontsize=9)
+        ax.set_xlabel("epoch (0: untrained)")
+        ax.set_ylabel("validation score")
+        ax.legend(fontsize=7, frameon=False)
+        ax.grid(alpha=0.3)
+    fig.suptitle("validation score per epoch (dot: the epoch kept)", fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    return fig
+
+
 def write_figures(out, cells: list[dict], manifest: dict, methods: list[str]) -> list[Path]:
     """Write every figure the run has data for; returns the paths (PNG and PDF).
 
@@ -377,7 +436,8 @@ def write_figures(out, cells: list[dict], manifest: dict, methods: list[str]) ->
     out = Path(out)
     fold, samples = load_samples(out, manifest, methods)
     made = [("fig4_mae_vs_horizon", fig_mae(cells, manifest, methods)),
-            ("fig5_accuracy_vs_horizon", fig_accuracy(cells, manifest, methods))]
+            ("fig5_accuracy_vs_horizon", fig_accuracy(cells, manifest, methods)),
+            ("fig_training_curves", fig_training(manifest, methods))]
     if samples:
         made += [("fig6_state_strip", fig_state_strip(samples, fold, manifest, methods)),
                  ("fig_trajectory_sample", fig_trajectory(samples, fold, manifest, methods))]

@@ -290,3 +290,4 @@ def test_gru_with_tiny_settings_runs_once_per_seed(tmp_path):
     (curve,) = man["jobs"]["gru/B/seed0"]["training"]
     assert len(curve["valid_loss"]) == 1 and curve["best_epoch"] in (0, 1)
     assert "training" not in man["jobs"]["hold/B"]
+    assert (out / "figures" / "fig_training_curves.png").stat().st_size > 0  # the report draws them
