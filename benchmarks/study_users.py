@@ -36,7 +36,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
-from dvbase.data import Fold, TrialSet, leave_one_user_out
+from dvbase.data import Fold, TrialSet
 from dvbase.forecast import TRAJECTORY
 
 from . import registry
@@ -45,7 +45,7 @@ from .figures import _colours, _legend_below, _save
 from .jobs import FoldData, Job, job_name, run_job
 from .results import atomic_write_text, clean_partial, safe_name
 from .stats import AXIS_MEAN, seed_values
-from .suite import _default_out, _load, _suite_params, resolve_methods
+from .suite import _default_out, _load, _suite_params, louo_folds, resolve_methods
 
 HORIZONS_S = (0.5, 1.0, 2.0)
 """Lead times scored (s); the steps follow from the dataset's rate."""
@@ -156,17 +156,7 @@ def _check_methods(methods: list) -> None:
 
 def _folds(config: RunConfig, trials: TrialSet) -> list:
     """The suite's LOUO folds, each with a validation user (same draw as ``dvbench run``)."""
-    try:
-        folds = list(leave_one_user_out(trials, users=config.folds, validation=True, seed=config.seed))
-    except KeyError as e:
-        raise ConfigError(f"bad --folds: {e.args[0]}") from None
-    except ValueError as e:
-        raise ConfigError(str(e)) from None
-    need = config.t_obs + max(config.horizons)
-    short = [f.test_user for f in folds if all(len(t) < need for t in f.test)]
-    if short:
-        raise ConfigError(f"user(s) {short} have no trial of t_obs + 2 s = {need} rows")
-    return folds
+    return louo_folds(config, trials, validation=True)
 
 
 def _method_jobs(name: str, config: RunConfig, seeds: list, folds: list, orders: dict,

@@ -64,7 +64,7 @@ from .results import (atomic_write_bytes, atomic_write_text, clean_partial, coll
 log = logging.getLogger("dvbench")
 
 # options that change where and how fast a run goes, not its results
-_NOT_RESULTS = ("jobs", "executor", "out", "cache_dir", "resume", "report")
+_NOT_RESULTS = ("jobs", "executor", "out", "cache_dir", "resume", "report", "quoted")
 
 
 # --------------------------------------------------------------------------- facts
@@ -224,6 +224,40 @@ def _holds_run(out: Path) -> bool:
     return (out / "manifest.json").exists() or (out / "jobs").is_dir()
 
 
+def louo_folds(config: RunConfig, trials: TrialSet, validation: bool) -> list:
+    """The run's leave-one-user-out folds (``--folds``, ``--seed``), checked.
+
+    Parameters
+    ----------
+    config : RunConfig
+    trials : TrialSet
+    validation : bool
+        Each fold also holds out a validation user, drawn from ``config.seed``.
+
+    Returns
+    -------
+    list of Fold
+
+    Raises
+    ------
+    ConfigError
+        An unknown fold, too few users, or a held-out user without a trial of
+        ``t_obs`` + the longest horizon rows.
+    """
+    try:
+        folds = list(leave_one_user_out(trials, users=config.folds, validation=validation, seed=config.seed))
+    except KeyError as e:
+        raise ConfigError(f"bad --folds: {e.args[0]}") from None
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    need = config.t_obs + max(config.horizons)
+    short = [f.test_user for f in folds if all(len(t) < need for t in f.test)]
+    if short:
+        raise ConfigError(f"user(s) {short} have no trial of t_obs + max horizon = {need} rows; "
+                          "use shorter --horizons or t_obs")
+    return folds
+
+
 def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool = True) -> RunPlan:
     """Check a run and decide its jobs; nothing is written.
 
@@ -249,18 +283,7 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
     methods = resolve_methods(config, trials)
     if not methods:
         raise ConfigError(f"no registered method can run on dataset {trials.name!r}")
-    try:
-        folds = list(leave_one_user_out(trials, users=config.folds, validation=config.validation,
-                                        seed=config.seed))
-    except KeyError as e:
-        raise ConfigError(f"bad --folds: {e.args[0]}") from None
-    except ValueError as e:
-        raise ConfigError(str(e)) from None
-    need = config.t_obs + max(config.horizons)
-    short = [f.test_user for f in folds if all(len(t) < need for t in f.test)]
-    if short:
-        raise ConfigError(f"user(s) {short} have no trial of t_obs + max horizon = {need} rows; "
-                          "use shorter --horizons or t_obs")
+    folds = louo_folds(config, trials, config.validation)
 
     parallel = config.executor != "local" or config.jobs > 1
     fp = trials.fingerprint()
@@ -444,7 +467,7 @@ def execute(plan: RunPlan) -> Path:
                           json.dumps(_manifest(plan, status, t0, failed, executor_name, source), indent=2,
                                      default=str) + "\n")
         if cfg.report:
-            write_report(out, seed=cfg.seed)
+            write_report(out, seed=cfg.seed, quoted=cfg.quoted)
         log.info("run %s %s in %.1f s; %d failed job(s)", out, status, time.time() - t0, len(failed))
     finally:
         log.removeHandler(handler)
