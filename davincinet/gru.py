@@ -222,6 +222,7 @@ class GRUPredictor(JointPredictor):
                 net.traj.weight.zero_()
                 net.traj.bias.zero_()
             self.history_.best_epoch = 0
+        self.history_.valid_loss0 = mae0  # the base forecast's score, in the same units as valid_loss
         self.valid_mae0_ = mae0 * self.scale_
         self.net_ = float64_copy(net)  # float64 inference: forecasts do not depend on the batch
         return self
