@@ -90,6 +90,10 @@ class RunConfig:
     report : bool
         Write the tables, figures and ``summary.md`` at the end (``dvbench report``
         writes them later otherwise).
+    quoted : bool
+        Quote the daVinciNet paper's rows in the report when the run's protocol is
+        the paper's (:func:`benchmarks.paper.protocol_mismatch`); ``--no-quoted``
+        sets it to False.
     """
 
     dataset: str = "synthetic"
@@ -111,6 +115,7 @@ class RunConfig:
     cache_dir: str | None = None
     resume: bool = False
     report: bool = True
+    quoted: bool = True
 
     def to_dict(self) -> dict:
         """Every field, as written to ``manifest.json``."""
@@ -277,7 +282,7 @@ def _normalise(values: dict, source: str) -> dict:
     for key, typ in (("t_obs", int), ("jobs", int), ("seed", int)):
         if key in out and (not isinstance(out[key], int) or isinstance(out[key], bool)):
             raise ConfigError(f"{source}: {key} must be a whole number, got {out[key]!r}")
-    for key in ("validation", "resume", "report"):
+    for key in ("validation", "resume", "report", "quoted"):
         if key in out and not isinstance(out[key], bool):
             raise ConfigError(f"{source}: {key} must be true or false, got {out[key]!r}")
     for key in ("synthetic", "method_params"):

@@ -28,6 +28,7 @@ from matplotlib.patches import Ellipse, Patch
 
 from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 
+from .paper import features_of
 from .results import atomic_write_bytes, job_paths
 
 _CHI2_2D_95 = 5.991464547107979  # chi-square quantile, 2 dof, 0.95
@@ -91,7 +92,24 @@ def _plot_curves(ax, curves, methods, colours, manifest, scale=1.0):
             ax.fill_between(s[ok], scale * lo[ok], scale * hi[ok], color=colours[m], alpha=0.06, lw=0)
 
 
-def fig_mae(cells, manifest, methods) -> Figure | None:
+_QUOTED_MARKERS = ("o", "s", "^", "D", "v")  # one hollow marker per quoted row
+
+
+def _plot_quoted(ax, quoted, variable):
+    """The quoted MAE of ``variable`` as hollow markers, one shape per quoted method."""
+    by_method = {}
+    for r in quoted:
+        if r["task"] == TRAJECTORY and r["metric"] == "mae":
+            by_method.setdefault(r["method"], {})[r["variable"]] = (r["horizon_s"], r["value"])
+    for k, (m, values) in enumerate(by_method.items()):
+        if variable in values:
+            s, v = values[variable]
+            label = f"paper (quoted), {features_of(m) or m}"
+            ax.plot([s], [v], linestyle="none", marker=_QUOTED_MARKERS[k % len(_QUOTED_MARKERS)], ms=6,
+                    markerfacecolor="none", markeredgecolor="k", markeredgewidth=1.1, label=label, zorder=5)
+
+
+def fig_mae(cells, manifest, methods, quoted=()) -> Figure | None:
     """MAE vs horizon: rows = arms, columns = x, y, z, d.
 
     Parameters
@@ -103,6 +121,9 @@ def fig_mae(cells, manifest, methods) -> Figure | None:
         The run's ``manifest.json``.
     methods : list of str
         Methods in table order (:func:`method_order`).
+    quoted : list of dict, optional
+        The paper's rows (:func:`benchmarks.paper.quoted_for`): their MAE at 1 s
+        as hollow black markers labelled "paper (quoted)", one shape per row.
     """
     found = {c["variable"] for c in cells if c["task"] == TRAJECTORY and c["metric"] == "mae"}
     arms = sorted({int(m.group(1)) for v in found if (m := re.fullmatch(r"[xyzd](\d+)", v))})
@@ -124,6 +145,7 @@ def fig_mae(cells, manifest, methods) -> Figure | None:
                 ax.set_visible(False)
                 continue
             _plot_curves(ax, _curves(cells, TRAJECTORY, "mae", row[j]), traj, colours, manifest)
+            _plot_quoted(ax, quoted, row[j])
             ax.set_title(row[j], fontsize=10)
             ax.grid(alpha=0.3)
             ax.set_ylim(bottom=0)
@@ -418,7 +440,7 @@ def fig_training(manifest, methods) -> Figure | None:
     return fig
 
 
-def write_figures(out, cells: list[dict], manifest: dict, methods: list[str]) -> list[Path]:
+def write_figures(out, cells: list[dict], manifest: dict, methods: list[str], quoted=()) -> list[Path]:
     """Write every figure the run has data for; returns the paths (PNG and PDF).
 
     Parameters
@@ -432,10 +454,12 @@ def write_figures(out, cells: list[dict], manifest: dict, methods: list[str]) ->
         The run's ``manifest.json``.
     methods : list of str
         Methods in table order (:func:`method_order`).
+    quoted : list of dict, optional
+        The paper's rows, for :func:`fig_mae`.
     """
     out = Path(out)
     fold, samples = load_samples(out, manifest, methods)
-    made = [("fig4_mae_vs_horizon", fig_mae(cells, manifest, methods)),
+    made = [("fig4_mae_vs_horizon", fig_mae(cells, manifest, methods, quoted)),
             ("fig5_accuracy_vs_horizon", fig_accuracy(cells, manifest, methods)),
             ("fig_training_curves", fig_training(manifest, methods))]
     if samples:
