@@ -5,8 +5,8 @@
     dvbench run [--preset quick|paper] [--dataset synthetic|jigsaws:PATH|table:SPEC]
                 [--methods M ...] [--horizons 1-20] [--folds B,C] [--out DIR] [--jobs N]
                 [--executor local|dask://HOST:PORT] [--device cpu] [--seed N] [--seeds 0,1,2]
-                [--resume] [--config FILE.toml] [--cache-dir DIR] [--no-report] [-q]
-    dvbench report DIR
+                [--resume] [--config FILE.toml] [--cache-dir DIR] [--no-report] [--no-quoted] [-q]
+    dvbench report DIR [--seed N] [--no-quoted]
     dvbench methods
     dvbench data check PATH|synthetic
     dvbench data synth OUT
@@ -14,11 +14,17 @@
     dvbench study users [--dataset ...] [--preset quick|paper] [--methods M ...] [--seeds 0,1,2] [--jobs N]
                         [--folds B,C] [--max-users N] [--out DIR] [--resume] [--device cpu]
                         [--config FILE.toml] [-q]
+    dvbench windows export --out FILE.csv|FILE.parquet [--dataset ...] [--preset ...] [--t-obs N]
+                           [--horizons 1-20] [--rate-hz 10] [--folds B,C] [--seed N] [--inputs]
+                           [--config FILE.toml]
+    dvbench score SUBMISSION [--windows EXPORT.json] [--against DIR] [--methods M ...] [--dataset ...]
+                             [--name NAME] [--oracle] [--allow-missing] [--out DIR] [-q]
 
 Bad arguments get a one-line error that says what is allowed, and exit code 2, and
 nothing is written. ``run`` exits with 1 when a job failed (its traceback is in the
 run's ``manifest.json``), 0 otherwise; so does ``study users`` (tracebacks in its job
-records).
+records). ``score`` exits with 1 for a malformed submission (one line naming its first
+offending row; nothing is written).
 """
 
 from __future__ import annotations
@@ -60,7 +66,7 @@ def _cmd_run(args) -> int:
            "methods": _split_list(args.methods) or None, "folds": _split_list(args.folds) or None,
            "out": args.out, "jobs": args.jobs, "executor": args.executor, "device": args.device,
            "seed": args.seed, "seeds": args.seeds, "resume": args.resume, "cache_dir": args.cache_dir,
-           "report": False if args.no_report else None}
+           "report": False if args.no_report else None, "quoted": False if args.no_quoted else None}
     t0 = time.time()
     try:
         config = resolve_config(cli, args.config)
@@ -114,11 +120,57 @@ def _cmd_study_users(args) -> int:
     return 0
 
 
+def _cmd_windows_export(args) -> int:
+    import json
+
+    from .config import ConfigError, resolve_config
+    from .tabular import TableError
+    from .windows_export import export_windows, load_trials
+
+    cli = {"preset": args.preset, "dataset": args.dataset, "horizons": args.horizons, "t_obs": args.t_obs,
+           "rate_hz": args.rate_hz, "folds": _split_list(args.folds) or None, "seed": args.seed}
+    try:
+        config = resolve_config(cli, args.config)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # data quirks: `dvbench data check` lists them
+            trials = load_trials(config.dataset, config.rate_hz, config.synthetic)
+        paths = export_windows(trials, config, args.out, inputs=args.inputs)
+    except (ConfigError, TableError) as e:
+        raise UsageError(str(e)) from None
+    n = json.loads(paths[-1].read_text())["n_windows"]
+    print(f"wrote {n} windows of {trials.name} (fingerprint {trials.fingerprint()[:12]}): "
+          + ", ".join(str(p) for p in paths))
+    return 0
+
+
+def _cmd_score(args) -> int:
+    from .config import ConfigError
+    from .scoring import SubmissionError, score_submission
+
+    t0 = time.time()
+    try:
+        out = score_submission(args.submission, windows=args.windows, against=args.against,
+                               methods=_split_list(args.methods) or None, dataset=args.dataset, out=args.out,
+                               name=args.name, oracle=True if args.oracle else None,
+                               allow_missing=args.allow_missing)
+    except ConfigError as e:
+        raise UsageError(str(e)) from None
+    except SubmissionError as e:
+        print(f"dvbench: error: {e}", file=sys.stderr)
+        return 1
+    if not args.quiet:
+        summary = (out / "summary.md").read_text()
+        print(summary[summary.rindex("## Submission"):])
+    print(f"results in {out}/ ({time.time() - t0:.1f} s): metrics.csv, manifest.json, summary.md, leakage.md, "
+          f"tables in {out}/tables/, figures in {out}/figures/")
+    return 0
+
+
 def _cmd_report(args) -> int:
     from .report import ReportError, write_report
 
     try:
-        paths = write_report(args.dir, seed=args.seed)
+        paths = write_report(args.dir, seed=args.seed, quoted=not args.no_quoted)
     except ReportError as e:
         raise UsageError(str(e)) from None
     print(f"wrote {len(paths)} files in {args.dir}: summary.md, tables/, figures/")
@@ -212,12 +264,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--cache-dir", help="trained-model cache (default OUT/cache); share it between runs")
     r.add_argument("--no-report", action="store_true", help="skip the tables and figures (`dvbench report "
                                                              "DIR` writes them later)")
+    r.add_argument("--no-quoted", action="store_true", help="leave out the daVinciNet paper's quoted rows, which "
+                                                             "the report shows beside a JIGSAWS Suturing run of "
+                                                             "the paper's protocol")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bars, no summary")
     r.set_defaults(func=_cmd_run)
 
     rep = sub.add_parser("report", help="tables, figures and summary.md of a results folder")
     rep.add_argument("dir", help="a folder written by `dvbench run`")
     rep.add_argument("--seed", type=int, help="bootstrap seed (default: the run's seed)")
+    rep.add_argument("--no-quoted", action="store_true", help="leave out the daVinciNet paper's quoted rows "
+                                                               "(Tables II and III, summary, fig4, "
+                                                               "tables/paper_comparison.md)")
     rep.set_defaults(func=_cmd_report)
 
     m = sub.add_parser("methods", help="list the registered methods")
@@ -265,6 +323,46 @@ def build_parser() -> argparse.ArgumentParser:
                                     "the horizons are fixed at 0.5, 1 and 2 s")
     u.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no table")
     u.set_defaults(func=_cmd_study_users)
+
+    wn = sub.add_parser("windows", help="the evaluation windows, for models outside the registry")
+    wsub = wn.add_subparsers(dest="windows_command", parser_class=_Parser)
+    we = wsub.add_parser("export", help="write every LOUO fold's evaluation windows to a documented file",
+                         description="Write the windows `dvbench run` scores (every LOUO fold, stride 1) to FILE "
+                                     "(.csv or .parquet), a JSON sidecar beside it (protocol, dataset "
+                                     "fingerprint, column meanings) and, with --inputs, FILE.inputs.csv: the "
+                                     "rows a causal predictor may read. See docs/external.md.")
+    we.add_argument("--out", required=True, help="the windows file, FILE.csv or FILE.parquet")
+    we.add_argument("--dataset", help="synthetic (default), jigsaws:PATH or table:SPEC")
+    we.add_argument("--preset", help=f"{' or '.join(registry.PRESETS)} (default quick): windows and horizons")
+    we.add_argument("--t-obs", type=int, help="observed steps per window (default: the preset's, 20)")
+    we.add_argument("--horizons", help="horizon steps, e.g. 1-20 (default: the preset's)")
+    we.add_argument("--rate-hz", type=float, help="row rate the dataset is resampled to (default 10)")
+    we.add_argument("--folds", nargs="*", help="only the folds that hold out these users, e.g. B,C")
+    we.add_argument("--seed", type=int, help="draws each fold's validation user as `dvbench run --seed` does "
+                                             "(default 0)")
+    we.add_argument("--inputs", action="store_true", help="also write the observed rows (kinematics, positions, "
+                                                          "events; no labels) to FILE.inputs.csv / .parquet")
+    we.add_argument("--config", help="a TOML file of `dvbench run` options (its [synthetic] table too)")
+    we.set_defaults(func=_cmd_windows_export)
+
+    sc = sub.add_parser("score", help="score forecasts made outside the registry, beside a run's methods",
+                        description="Check a submission (forecasts for the windows of `dvbench windows export`) "
+                                    "and score it with the metrics, tables, CIs, paired tests and figures of "
+                                    "`dvbench run`, beside the methods of a finished run, plus leakage checks "
+                                    "(heuristics). See docs/external.md.")
+    sc.add_argument("submission", help="the submission, .csv or .parquet, with its .json sidecar beside it")
+    sc.add_argument("--windows", help="the export's sidecar (.json) the forecasts were made for (default: the "
+                                      "protocol in the submission's sidecar, else the --against run's)")
+    sc.add_argument("--against", help="a finished `dvbench run` folder whose methods go beside the submission")
+    sc.add_argument("--methods", nargs="*", help="only these methods of the --against run, e.g. hold kf-singer")
+    sc.add_argument("--dataset", help="the dataset spec (default: the export's, the sidecar's or the run's)")
+    sc.add_argument("--name", help="the submission's name in the tables (default: the sidecar's method)")
+    sc.add_argument("--oracle", action="store_true", help="declare it an oracle (it reads labels of observed rows)")
+    sc.add_argument("--allow-missing", action="store_true", help="score the windows present when some are "
+                                                                 "missing (stated in the summary)")
+    sc.add_argument("--out", help="the new results folder (default runs/DATE-score-NAME)")
+    sc.add_argument("-q", "--quiet", action="store_true", help="no summary on the terminal")
+    sc.set_defaults(func=_cmd_score)
 
     pf = sub.add_parser("perf", help="speed benchmarks")
     pf.add_argument("target", help="what to time: " + (", ".join(PERF_TARGETS) or "none installed"))
