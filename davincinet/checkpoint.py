@@ -159,7 +159,7 @@ def _predictor_state(p: DaVinciNetPredictor) -> dict:
         "estimator": None if p.estimator_ is None else _estimator_state(p.estimator_),
         "histories": [h.to_dict() for h in getattr(p, "histories_", None) or [p.history_]],
         "base": _base_state(getattr(p, "base_model_", None)),
-        "correction_scales": [float(a) for a in p._correction_scales()],
+        "correction_scales": [_plain(a) for a in p._correction_scales()],  # a float, or one per step
         "n_train_windows": int(p.n_train_windows_),
     }
 

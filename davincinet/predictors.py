@@ -208,11 +208,13 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         with seeds drawn from it) on the same inputs; the forecast is their mean,
         the covariance the mixture's (members' variances plus the spread of their
         means), the state probabilities their mean.
-    shrink : bool, default False
+    shrink : bool or "per-step", default False
         With ``select_s``: also choose, on the validation user, the factor (one of
         :data:`SHRINK_GRID`) by which the decoder's correction is multiplied: 0 is
-        the base (or ``hold``), 1 the model as trained. It is chosen with the epoch,
-        at the ``select_s`` horizon, and applies to every step.
+        the base (or ``hold``), 1 the model as trained. True: one factor, chosen with
+        the epoch at the ``select_s`` horizon, for every step; ``"per-step"``: the
+        epoch chosen so, then a factor per horizon step (a step where the
+        correction does not help on the validation user keeps the base forecast).
     epochs, batch_size, lr, weight_decay, patience :
         Adam with early stopping on the validation user's joint loss.
     train_stride, valid_stride : int
@@ -372,6 +374,8 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
             raise ValueError(f"rotate_deg must be >= 0, got {self.rotate_deg!r}")
         if not 0 <= self.time_jitter < 1:
             raise ValueError(f"time_jitter must be in [0, 1), got {self.time_jitter!r}")
+        if self.shrink not in (False, True, "per-step"):
+            raise ValueError(f"shrink must be False, True or 'per-step', got {self.shrink!r}")
         if self.select_s is not None and not self.select_s > 0:
             raise ValueError(f"select_s must be None or > 0 seconds, got {self.select_s!r}")
         make_base(self.base)  # an unknown base is an error before anything trains
@@ -536,7 +540,11 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         offsets ``base`` (B, H', r), H' >= H, when there is a base.
         """
         off = self._offsets(raw)
-        if scale != 1.0:
+        if np.ndim(scale):  # one scale per step (shrink="per-step")
+            s = np.asarray(scale, dtype=np.float64)[:off.shape[1]]
+            off = off * (torch.as_tensor(s, dtype=off.dtype, device=off.device) if isinstance(off, torch.Tensor)
+                         else s)[None, :, None]
+        elif scale != 1.0:
             off = off * scale
         return off if base is None else off + base[:, :off.shape[1]]
 
@@ -791,7 +799,30 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
             hist.best_epoch = 0
         hist.valid_loss0 = mae0
         scale = scales[hist.best_epoch - 1] if scales and hist.best_epoch > 0 else 1.0
+        if self.shrink == "per-step" and valid_fn is not None and select_mae and hist.best_epoch > 0:
+            scale = self._per_step_scales(model, valid_batches, H, pos_scale)
         return model.cpu().eval(), hist, scale
+
+    def _per_step_scales(self, model, valid_batches, horizon: int, pos_scale) -> list:
+        """The scale in :data:`SHRINK_GRID` of the trained model's correction at each step.
+
+        Chosen per horizon step on the validation user's mean absolute error, so a
+        step where the correction does not help there keeps the base forecast.
+
+        Returns
+        -------
+        list of float, length ``horizon``
+        """
+        grid = torch.as_tensor(SHRINK_GRID, dtype=torch.float32, device=self.device)
+        total, r = torch.zeros(len(grid), horizon, device=self.device), len(self.target_names_)
+        model.eval()
+        with torch.no_grad():
+            for _, b in valid_batches():
+                corr = self._offsets(self._run(model, b, horizon, decoders=("trajectory",))["trajectory"][..., :r])
+                base = 0.0 if b.get("base") is None else b["base"][:, :horizon]
+                pred = base + grid[:, None, None, None] * corr  # (G, B, H, r)
+                total += ((pred - b["y"]).abs() * pos_scale).sum(dim=(1, 3))
+        return [float(grid[k]) for k in total.argmin(dim=0)]
 
     def _model_config(self, train: TrialSet) -> ModelConfig:
         v = self._variant()

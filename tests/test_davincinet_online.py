@@ -48,7 +48,7 @@ def ensemble_model(data, cache):
     train, valid, _ = data
     est = FusionKVE(modalities=("kinematics", "events"), epochs=2, hidden=8, levels=2, cache_dir=cache)
     return DaVinciNetPredictor(variant="kin", estimator=est, probabilistic=True, cache_dir=cache, base="kf-singer",
-                               select_s=0.3, rotate_deg=10.0, ensemble=2, shrink=True, **TINY).fit(train, valid)
+                               select_s=0.3, rotate_deg=10.0, ensemble=2, shrink="per-step", **TINY).fit(train, valid)
 
 
 def _forecasts(pred, windows):

@@ -250,3 +250,21 @@ def test_time_jitter_trains_deterministically_and_needs_a_window_base(data, wind
         DaVinciNetPredictor(time_jitter=0.2, base=KalmanPredictor(filtering="stream"), **TINY).fit(train, valid)
     with pytest.raises(ValueError, match=r"time_jitter must be in \[0, 1\)"):
         DaVinciNetPredictor(time_jitter=1.5, **TINY).fit(train, valid)
+
+
+def test_per_step_shrink_scales_each_step_of_the_correction(data, windows):
+    train, valid, _ = data
+    pred = DaVinciNetPredictor(base="kf-singer", select_s=0.3, shrink="per-step", lr=3e-3, epochs=3, **{
+        k: v for k, v in TINY.items() if k != "epochs"}).fit(train, valid)
+    (a,) = pred.correction_scales_
+    if pred.history_.best_epoch == 0:  # the base was kept: nothing to scale
+        assert a == 1.0
+        return
+    assert len(a) == 5 and set(a) <= set(SHRINK_GRID)
+    base = KalmanPredictor().fit(train, valid).predict_trajectory(windows, 5).mean
+    shrunk = pred.predict_trajectory(windows, 5).mean
+    pred.correction_scales_ = [1.0]
+    full = pred.predict_trajectory(windows, 5).mean
+    np.testing.assert_allclose(shrunk - base, np.asarray(a)[None, :, None] * (full - base), atol=1e-9)
+    with pytest.raises(ValueError, match="shrink must be"):
+        DaVinciNetPredictor(shrink="yes", **TINY).fit(train, valid)
