@@ -386,7 +386,8 @@ def fig_training(manifest, methods) -> Figure | None:
 
     One panel per learned method, one line per fold and seed (per ensemble member),
     epoch 0 being the untrained model where the method scored it (a net that starts
-    as its base forecast); a dot marks the epoch kept. It shows whether training
+    as its base forecast); a dot marks the epoch kept. Each line is divided by its
+    first value, since the validation users' scores differ in scale. It shows whether training
     generalises to the validation user (a best epoch after the first) or memorises
     the training users (lowest at the start, then rising).
 
@@ -423,6 +424,7 @@ def fig_training(manifest, methods) -> Figure | None:
             epochs = list(range(1, len(v) + 1))
             if h.get("valid_loss0") is not None:
                 v, epochs = [h["valid_loss0"]] + v, [0] + epochs
+            v = [x / v[0] for x in v] if v[0] else v  # relative: validation users differ in scale
             c = colours[name.split("/")[1]]
             ax.plot(epochs, v, color=c, lw=1.0, alpha=0.8)
             best = int(h.get("best_epoch", 0))
@@ -432,7 +434,7 @@ def fig_training(manifest, methods) -> Figure | None:
             ax.plot([], [], color=colours[f], label=f"held out {f}")
         ax.set_title(f"{m} ({len(runs)} curves)", fontsize=9)
         ax.set_xlabel("epoch (0: untrained)")
-        ax.set_ylabel("validation score")
+        ax.set_ylabel("validation score / its first")
         ax.legend(fontsize=7, frameon=False)
         ax.grid(alpha=0.3)
     fig.suptitle("validation score per epoch (dot: the epoch kept)", fontsize=10)
