@@ -855,7 +855,6 @@ def write_report(out, seed: int | None = None, quoted: bool = True) -> list[Path
         A folder written by ``dvbench run``.
     seed : int, optional
         Bootstrap seed (the run's seed by default).
-
     quoted : bool, default True
         Quote the paper's rows when the run's protocol is the paper's
         (:func:`benchmarks.paper.quoted_for`): in Tables II and III, the
