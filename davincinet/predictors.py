@@ -104,6 +104,13 @@ SHRINK_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
 _MC = ModelConfig  # the model's fields: the defaults of the parameters of the same names
 
 
+def _zero_correction(model: DaVinciNet) -> None:
+    """Set the trajectory decoder's output layer to zero: the model then forecasts its base exactly."""
+    with torch.no_grad():
+        model.trajectory.out.weight.zero_()
+        model.trajectory.out.bias.zero_()
+
+
 class DaVinciNetPredictor(TorchPredictor, JointPredictor):
     """daVinciNet (Qin et al., IROS 2020), one ablation variant.
 
@@ -723,9 +730,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         seed_torch(split_seed(self.random_state, "model", *tag))
         model = DaVinciNet(self.config_).to(self.device)
         if self.base_model_ is not None:  # the untrained model forecasts the base exactly
-            with torch.no_grad():
-                model.trajectory.out.weight.zero_()
-                model.trajectory.out.bias.zero_()
+            _zero_correction(model)
         H, bs, f32 = int(self.horizon), int(self.batch_size), torch.float32
         noise = float(self.input_noise)
 
@@ -766,16 +771,10 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
             grid = torch.as_tensor(SHRINK_GRID if self.shrink else (1.0,), dtype=f32, device=self.device)
 
             def valid_fn():  # mean absolute error at select_s (mm), at the best scale of the correction
-                total, r = torch.zeros(len(grid), device=self.device), len(self.target_names_)
-                for idx, b in valid_batches():
-                    raw = self._run(model, b, step + 1, decoders=("trajectory",))["trajectory"]
-                    corr = self._offsets(raw[..., :r])[:, step]
-                    base = 0.0 if b.get("base") is None else b["base"][:, step]
-                    pred = base + grid[:, None, None] * corr  # (G, B, r)
-                    total += ((pred - b["y"][:, step]).abs() * pos_scale).sum(dim=(1, 2))
+                total = self._correction_errors(model, valid_batches, step + 1, grid, pos_scale)[:, step]
                 k = int(torch.argmin(total))
                 scales.append(float(grid[k]))
-                return float(total[k]) / (len(valid_tab) * r)
+                return float(total[k]) / (len(valid_tab) * len(self.target_names_))
         elif valid_tab is not None:
             def valid_fn():
                 return sum(float(loss_fn(b)) * len(idx) for idx, b in valid_batches()) / len(valid_tab)
@@ -793,9 +792,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         if mae0 is not None and min(hist.valid_loss) >= mae0:
             # no epoch beat the base on the validation user: keep the base forecast (the
             # trajectory output back at zero) and the best epoch's state decoder
-            with torch.no_grad():
-                model.trajectory.out.weight.zero_()
-                model.trajectory.out.bias.zero_()
+            _zero_correction(model)
             hist.best_epoch = 0
         hist.valid_loss0 = mae0
         scale = scales[hist.best_epoch - 1] if scales and hist.best_epoch > 0 else 1.0
@@ -814,15 +811,36 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         list of float, length ``horizon``
         """
         grid = torch.as_tensor(SHRINK_GRID, dtype=torch.float32, device=self.device)
-        total, r = torch.zeros(len(grid), horizon, device=self.device), len(self.target_names_)
         model.eval()
         with torch.no_grad():
-            for _, b in valid_batches():
-                corr = self._offsets(self._run(model, b, horizon, decoders=("trajectory",))["trajectory"][..., :r])
-                base = 0.0 if b.get("base") is None else b["base"][:, :horizon]
-                pred = base + grid[:, None, None, None] * corr  # (G, B, H, r)
-                total += ((pred - b["y"]).abs() * pos_scale).sum(dim=(1, 3))
+            total = self._correction_errors(model, valid_batches, horizon, grid, pos_scale)
         return [float(grid[k]) for k in total.argmin(dim=0)]
+
+    def _correction_errors(self, model, valid_batches, horizon: int, grid, pos_scale) -> torch.Tensor:
+        """Summed absolute validation error (mm) of ``base + a * correction`` for every scale a of ``grid``.
+
+        Parameters
+        ----------
+        model : DaVinciNet
+        valid_batches : callable
+            Yields ``(idx, batch)`` of the validation windows, with targets (and base).
+        horizon : int
+            Steps decoded (1 .. horizon are scored).
+        grid : Tensor, shape (G,)
+        pos_scale : Tensor, shape (r,)
+
+        Returns
+        -------
+        Tensor, shape (G, horizon)
+            Summed over windows and variables.
+        """
+        total, r = torch.zeros(len(grid), horizon, device=self.device), len(self.target_names_)
+        for _, b in valid_batches():
+            corr = self._offsets(self._run(model, b, horizon, decoders=("trajectory",))["trajectory"][..., :r])
+            base = 0.0 if b.get("base") is None else b["base"][:, :horizon]
+            pred = base + grid[:, None, None, None] * corr  # (G, B, horizon, r)
+            total += ((pred - b["y"][:, :horizon]).abs() * pos_scale).sum(dim=(1, 3))
+        return total
 
     def _model_config(self, train: TrialSet) -> ModelConfig:
         v = self._variant()
