@@ -39,7 +39,7 @@ from .fusion import FusionKVE
 from .inputs import expand_angles
 from .predictors import DaVinciNetPredictor
 from .tcn import TCNStream
-from .training import LOGVAR_RANGE, seed_torch, split_seed
+from .training import seed_torch, split_seed
 
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
@@ -386,12 +386,7 @@ class OnlinePredictor:
                 base = (base_window_mean(p.base_model_, pos[None], h)[0] - last) / p.pos_scale_
             means = np.stack([last + p._mean_offsets(m[None, :, :r], None if base is None else base[None], a)[0]
                               * p.pos_scale_ for m, a in zip(raw, p._correction_scales())])
-            traj, var = means.mean(axis=0), None
-            if p.probabilistic:
-                var = (np.exp(np.clip(raw[..., r:], *LOGVAR_RANGE)) * p.pos_scale_ ** 2).mean(axis=0)
-            if len(means) > 1:
-                var = means.var(axis=0) + (0.0 if var is None else var)
-            cov = None if var is None else var[:, :, None] * np.eye(r)
+            traj, cov = p._mixture(means, raw)
         if "state" in outs[0]:
             states = np.mean([torch.softmax(o["state"][0].double(), dim=1).numpy() for o in outs], axis=0)
         return OnlineForecast(self.t, traj, cov, states, belief)

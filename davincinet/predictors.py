@@ -213,8 +213,9 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
     ensemble : int, default 1
         Train this many models (the first with this ``random_state``, the others
         with seeds drawn from it) on the same inputs; the forecast is their mean,
-        the covariance the mixture's (members' variances plus the spread of their
-        means), the state probabilities their mean.
+        with the probabilistic head the covariance the mixture's (members'
+        variances plus the spread of their means), the state probabilities their
+        mean.
     shrink : bool or "per-step", default False
         With ``select_s``: also choose, on the validation user, the factor (one of
         :data:`SHRINK_GRID`) by which the decoder's correction is multiplied: 0 is
@@ -912,13 +913,36 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         raw, last = out["trajectory"], out["last"]  # raw: (M, N, H, r or 2r), M members
         means = np.stack([last[:, None, :] + self._mean_offsets(m[..., :r], out["base"], a) * self.pos_scale_
                           for m, a in zip(raw, self._correction_scales())])
-        mean, var = means.mean(axis=0), None
-        if self.probabilistic:  # the mixture's variance: members' variances plus their means' spread
-            var = (np.exp(np.clip(raw[..., r:], *LOGVAR_RANGE)) * self.pos_scale_ ** 2).mean(axis=0)
-        if len(means) > 1:
-            var = means.var(axis=0) + (0.0 if var is None else var)
-        cov = None if var is None else var[..., :, None] * np.eye(r)
+        mean, cov = self._mixture(means, raw)
         return TrajectoryForecast(mean, cov, self.target_names_)
+
+    def _mixture(self, means: np.ndarray, raw: np.ndarray) -> tuple:
+        """The ensemble's forecast from its members' (also what the online tick returns).
+
+        Parameters
+        ----------
+        means : ndarray, shape (M, ..., r)
+            Each member's forecast positions, mm.
+        raw : ndarray, shape (M, ..., r or 2r)
+            Each member's decoder outputs (log-variances after the first r with the
+            probabilistic head).
+
+        Returns
+        -------
+        mean : ndarray, shape (..., r)
+            The members' mean.
+        cov : ndarray, shape (..., r, r), or None
+            Diagonal: the mixture's variance (members' variances plus the spread of
+            their means) with the probabilistic head; None without it, since members
+            that are point forecasts (and often agree: each may have kept its base)
+            give no predictive variance.
+        """
+        r = means.shape[-1]
+        mean = means.mean(axis=0)
+        if not self.probabilistic:
+            return mean, None
+        var = (np.exp(np.clip(raw[..., r:], *LOGVAR_RANGE)) * self.pos_scale_ ** 2).mean(axis=0) + means.var(axis=0)
+        return mean, var[..., :, None] * np.eye(r)
 
     def _predict_states(self, windows, horizon: int) -> StateForecast:
         logits = self._forecast(windows, horizon, STATE)["state"]  # (M, N, H, K)

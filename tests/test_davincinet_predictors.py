@@ -41,7 +41,12 @@ def tiny(variant, cache, **kw):
     return DaVinciNetPredictor(variant=variant, estimator=est, cache_dir=cache, **{**TINY, **kw})
 
 
-@parametrize_with_checks({v: tiny(v, CACHE) for v in VARIANTS}, horizon=5, t_obs=10)
+RECIPE = dict(base="kf-singer", select_s=0.3, shrink="per-step", trajectory_norm="l1", rotate_deg=10.0,
+              time_jitter=0.1, ensemble=2)
+
+
+@parametrize_with_checks({**{v: tiny(v, CACHE) for v in VARIANTS}, "kin-recipe": tiny("kin", CACHE, **RECIPE)},
+                         horizon=5, t_obs=10)
 def test_every_variant_conforms(check, check_data):
     check(check_data)
 

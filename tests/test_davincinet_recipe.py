@@ -93,7 +93,8 @@ def test_ensemble_member_zero_is_the_single_model(data, windows):
     assert len(ens.models_) == 3 and len(ens.histories_) == 3
     for k, v in one.model_.state_dict().items():
         assert torch.equal(v, ens.models_[0].state_dict()[k])
-    # the forecast is the members' mean; without a variance head, the covariance is their spread
+    # the forecast is the members' mean; point members give no covariance (members that agree
+    # would give a zero, not positive definite, variance)
     members = []
     for m in ens.models_:
         single = DaVinciNetPredictor(random_state=3, **TINY).fit(train, valid)
@@ -101,8 +102,17 @@ def test_ensemble_member_zero_is_the_single_model(data, windows):
         members.append(single.predict_trajectory(windows, 5).mean)
     fc = ens.predict_trajectory(windows, 5)
     np.testing.assert_allclose(fc.mean, np.mean(members, axis=0), atol=1e-12)
-    np.testing.assert_allclose(np.diagonal(fc.cov, axis1=2, axis2=3), np.var(members, axis=0), atol=1e-12)
-    assert one.predict_trajectory(windows, 5).cov is None
+    assert fc.cov is None and one.predict_trajectory(windows, 5).cov is None
+    # with the variance head: the mixture's, members' variances plus the spread of their means
+    prob = DaVinciNetPredictor(random_state=3, ensemble=2, probabilistic=True, **TINY).fit(train, valid)
+    parts = []
+    for m in prob.models_:
+        single = DaVinciNetPredictor(random_state=3, probabilistic=True, **TINY).fit(train, valid)
+        single.model_, single.models_, single._model64 = m, [m], None
+        parts.append(single.predict_trajectory(windows, 5))
+    mix = prob.predict_trajectory(windows, 5)
+    var = np.mean([np.diagonal(f.cov, axis1=2, axis2=3) for f in parts], axis=0) + np.var([f.mean for f in parts], axis=0)
+    np.testing.assert_allclose(np.diagonal(mix.cov, axis1=2, axis2=3), var, rtol=1e-10)
     probs = ens.predict_states(windows, 5).probs
     np.testing.assert_allclose(probs.sum(axis=2), 1.0)
 
