@@ -20,11 +20,25 @@
     dvbench score SUBMISSION [--windows EXPORT.json] [--against DIR] [--methods M ...] [--dataset ...]
                              [--name NAME] [--oracle] [--allow-missing] [--out DIR] [-q]
 
-Bad arguments get a one-line error that says what is allowed, and exit code 2, and
-nothing is written. ``run`` exits with 1 when a job failed (its traceback is in the
-run's ``manifest.json``), 0 otherwise; so does ``study users`` (tracebacks in its job
-records). ``score`` exits with 1 for a malformed submission (one line naming its first
-offending row; nothing is written).
+Exit codes, the same for every subcommand:
+
+- **2**: the command line cannot be used as given, and nothing is written (no results
+  folder is made). One line on stderr says what is wrong and what is allowed. This is
+  an unknown or malformed option, a list option given no names (``--methods`` or
+  ``--folds`` alone), a ``--device`` this machine's torch does not have (checked
+  before the run starts; with a Dask ``--executor`` the string is only parsed, the
+  workers having devices of their own), an ``--out`` that is a file, and a path that does not exist
+  or is not of the kind the command needs (``report DIR`` that is no run folder,
+  ``data check PATH`` with no such folder or spec file, ``score SUBMISSION`` with no
+  such file). For ``run``, ``study users``, ``windows export`` and ``score``, loading
+  the dataset is part of checking the options: a ``--dataset`` that cannot be loaded
+  (missing, or failing validation) is exit 2, with the loader's first complaint.
+- **1**: the arguments were fine and the work they asked for failed: a job of ``run``
+  or ``study users`` failed (its traceback is in the run's ``manifest.json`` / the
+  study's job records), ``data check`` found that the dataset, which exists, fails
+  validation (one line naming the file and what is wrong), ``score`` found the
+  submission malformed (one line naming its first offending row; nothing is written).
+- **0**: otherwise.
 """
 
 from __future__ import annotations
@@ -56,6 +70,50 @@ def _split_list(values):
     return split_list(values)
 
 
+def _whole_number(lo: int, hi: int | None = None):
+    """An argparse ``type``: a whole number in ``lo .. hi``."""
+    allowed = f"a whole number {lo}..{hi}" if hi is not None else f"a whole number >= {lo}"
+
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"invalid value {text!r}; allowed: {allowed}") from None
+        if value < lo or (hi is not None and value > hi):
+            raise argparse.ArgumentTypeError(f"invalid value {text!r}; allowed: {allowed}")
+        return value
+
+    return parse
+
+
+def _positive_float(text):
+    """An argparse ``type``: a finite number > 0."""
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"invalid value {text!r}; allowed: a finite number > 0")
+    return value
+
+
+def _seed(text):
+    from .config import MAX_SEED
+
+    return _whole_number(0, MAX_SEED)(text)
+
+
+def _check_folder(path, what: str) -> None:
+    from .config import ConfigError, check_folder
+
+    try:
+        check_folder(path, what)
+    except ConfigError as e:
+        raise UsageError(str(e)) from None
+
+
 def _cmd_run(args) -> int:
     import json
 
@@ -63,8 +121,8 @@ def _cmd_run(args) -> int:
     from .suite import execute, plan_run
 
     cli = {"preset": args.preset, "dataset": args.dataset, "horizons": args.horizons,
-           "methods": _split_list(args.methods) or None, "folds": _split_list(args.folds) or None,
-           "out": args.out, "jobs": args.jobs, "executor": args.executor, "device": args.device,
+           "methods": args.methods, "folds": args.folds, "out": args.out, "jobs": args.jobs,
+           "executor": args.executor, "device": args.device,
            "seed": args.seed, "seeds": args.seeds, "resume": args.resume, "cache_dir": args.cache_dir,
            "report": False if args.no_report else None, "quoted": False if args.no_quoted else None}
     t0 = time.time()
@@ -97,8 +155,8 @@ def _cmd_study_users(args) -> int:
     from .config import ConfigError, resolve_config
     from .study_users import execute_study, plan_study
 
-    cli = {"preset": args.preset, "dataset": args.dataset, "methods": _split_list(args.methods) or None,
-           "folds": _split_list(args.folds) or None, "seeds": args.seeds, "out": args.out,
+    cli = {"preset": args.preset, "dataset": args.dataset, "methods": args.methods,
+           "folds": args.folds, "seeds": args.seeds, "out": args.out,
            "resume": args.resume, "device": args.device, "jobs": args.jobs}
     t0 = time.time()
     try:
@@ -128,9 +186,9 @@ def _cmd_windows_export(args) -> int:
     from .windows_export import export_windows, load_trials
 
     cli = {"preset": args.preset, "dataset": args.dataset, "horizons": args.horizons, "t_obs": args.t_obs,
-           "rate_hz": args.rate_hz, "folds": _split_list(args.folds) or None, "seed": args.seed}
+           "rate_hz": args.rate_hz, "folds": args.folds, "seed": args.seed}
     try:
-        config = resolve_config(cli, args.config)
+        config = resolve_config(cli, args.config, device_check=False)  # it fits nothing
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # data quirks: `dvbench data check` lists them
             trials = load_trials(config.dataset, config.rate_hz, config.synthetic)
@@ -147,10 +205,22 @@ def _cmd_score(args) -> int:
     from .config import ConfigError
     from .scoring import SubmissionError, score_submission
 
+    from pathlib import Path
+
+    methods = None
+    if args.methods is not None:
+        methods = _split_list(args.methods)
+        if not methods:
+            raise UsageError("--methods needs at least one method of the --against run; leave it out for all")
+    sub = Path(args.submission).expanduser()
+    if not sub.is_file():
+        raise UsageError(f"submission {args.submission} {'is not a file' if sub.exists() else 'does not exist'}; "
+                         "give the .csv or .parquet of your forecasts")
+    _check_folder(args.out, "--out")
     t0 = time.time()
     try:
         out = score_submission(args.submission, windows=args.windows, against=args.against,
-                               methods=_split_list(args.methods) or None, dataset=args.dataset, out=args.out,
+                               methods=methods, dataset=args.dataset, out=args.out,
                                name=args.name, oracle=True if args.oracle else None,
                                allow_missing=args.allow_missing)
     except ConfigError as e:
@@ -190,10 +260,22 @@ def _cmd_methods(args) -> int:
 
 
 def _cmd_data_check(args) -> int:
+    from pathlib import Path
+
     from dvbase.data import DataFormatError
 
-    from .datasets import DatasetSpecError, load_dataset
+    from .datasets import DatasetSpecError, load_dataset, parse_dataset
 
+    try:
+        kind, path = parse_dataset(args.path)
+    except DatasetSpecError as e:
+        raise UsageError(str(e)) from None
+    if kind != "synthetic":  # a path that names nothing is a bad argument (2); a bad dataset is 1
+        p, need = Path(path), ("a JIGSAWS task folder" if kind == "jigsaws" else "a table spec (.toml)")
+        if not p.exists():
+            raise UsageError(f"dataset {args.path!r}: {path} does not exist; give {need}")
+        if p.is_dir() != (kind == "jigsaws"):
+            raise UsageError(f"dataset {args.path!r}: {path} is not {need}")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # every quirk is listed in the summary
         try:
@@ -208,8 +290,12 @@ def _cmd_data_check(args) -> int:
 
 
 def _cmd_data_synth(args) -> int:
-    from dvbase.data.synthetic import write_synthetic
+    from dvbase.data.synthetic import USERS, write_synthetic
 
+    if args.users > len(USERS):  # the parser does not import the simulator (slow) to know its users
+        raise UsageError(f"argument --users: invalid value '{args.users}'; allowed: a whole number "
+                         f"1..{len(USERS)}; see `dvbench data synth --help`")
+    _check_folder(args.out, "OUT")
     root = write_synthetic(args.out, n_users=args.users, trials_per_user=args.trials_per_user,
                            seed=args.seed, image_size=args.image_size, video=not args.no_video,
                            progress=not args.quiet)
@@ -232,6 +318,19 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{message}; see `{self.prog} --help`")
 
 
+def _choices(parser: argparse.ArgumentParser) -> list[str]:
+    """The subcommand names of ``parser``."""
+    return [name for a in parser._actions if isinstance(a, argparse._SubParsersAction) for name in a.choices]
+
+
+def _no_subcommand(parser: argparse.ArgumentParser):
+    """The ``func`` of a command given without its subcommand (``dvbench data``): a one-line error."""
+    def fail(args):
+        raise UsageError(f"choose a subcommand: {', '.join(_choices(parser))}; see `{parser.prog} --help`")
+
+    return fail
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``dvbench`` argument parser with its subcommands."""
     p = _Parser(prog="dvbench", description="Surgical motion and state prediction benchmark.")
@@ -247,11 +346,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--methods", nargs="*", help="method names, e.g. hold kf-cv (default: every registered "
                                                 "method the dataset has inputs for; see `dvbench methods`)")
     r.add_argument("--horizons", help="horizon steps at 10 Hz, e.g. 1-20 (default) or 5,10,20")
-    r.add_argument("--folds", nargs="*", help="run only the folds that hold out these users, e.g. B,C")
+    r.add_argument("--folds", nargs="*", help="run only the folds that hold out these users, e.g. B,C "
+                                              "(default: every fold)")
     r.add_argument("--out", help="results folder (default runs/DATE-PRESET, numbered if taken)")
     r.add_argument("--jobs", type=int, help="parallel fold x method jobs on this machine (joblib; default 1)")
     r.add_argument("--executor", help="local (default) or dask://HOST:PORT to run the jobs on a Dask cluster")
-    r.add_argument("--device", help="torch device for methods that have one (default cpu)")
+    r.add_argument("--device", help="torch device of the methods that have one: cpu, cuda, cuda:N, mps; checked "
+                                    "against this machine's before anything runs, only parsed with a Dask "
+                                    "--executor (default cpu)")
     r.add_argument("--seed", type=int, help="random_state of every method (with --seeds: of those run once), "
                                             "validation draws, bootstrap (default 0)")
     r.add_argument("--seeds", help="run each learned method once per seed, e.g. 0,1,2 or 0-4: its random_state; "
@@ -260,7 +362,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "one run per method with --seed)")
     r.add_argument("--resume", action="store_true", default=None,
                    help="continue the run in --out, skipping finished jobs")
-    r.add_argument("--config", help="a TOML file with any of these options (and [method_params.NAME])")
+    r.add_argument("--config", help="a TOML file with any of these options (and [method_params.NAME]) "
+                                    "(default: none)")
     r.add_argument("--cache-dir", help="trained-model cache (default OUT/cache); share it between runs")
     r.add_argument("--no-report", action="store_true", help="skip the tables and figures (`dvbench report "
                                                              "DIR` writes them later)")
@@ -272,7 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     rep = sub.add_parser("report", help="tables, figures and summary.md of a results folder")
     rep.add_argument("dir", help="a folder written by `dvbench run`")
-    rep.add_argument("--seed", type=int, help="bootstrap seed (default: the run's seed)")
+    rep.add_argument("--seed", type=_seed, help="bootstrap seed (default: the run's seed)")
     rep.add_argument("--no-quoted", action="store_true", help="leave out the daVinciNet paper's quoted rows "
                                                                "(Tables II and III, summary, fig4, "
                                                                "tables/paper_comparison.md)")
@@ -283,23 +386,33 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("data", help="check or write datasets")
     dsub = d.add_subparsers(dest="data_command", parser_class=_Parser)
-    c = dsub.add_parser("check", help="validate a dataset and print its summary")
-    c.add_argument("path", help="a JIGSAWS task folder, a table spec (.toml) or 'synthetic'")
-    c.add_argument("--rate-hz", type=float, default=10.0)
-    c.add_argument("--strict", action="store_true", help="fail on the first quirk")
+    d.set_defaults(func=_no_subcommand(d))
+    c = dsub.add_parser("check", help="validate a dataset and print its summary",
+                        description="Load a dataset as `dvbench run --dataset` does and print its summary. "
+                                    "Exit code 2 when PATH names nothing (no such folder or spec file), "
+                                    "1 when the dataset fails validation.")
+    c.add_argument("path", help="a JIGSAWS task folder, a table spec (.toml), jigsaws:PATH, table:SPEC or "
+                                "'synthetic'")
+    c.add_argument("--rate-hz", type=_positive_float, default=10.0,
+                   help="row rate the dataset is resampled to, in Hz (default %(default)s)")
+    c.add_argument("--strict", action="store_true", help="fail on the first quirk (default: list them)")
     c.set_defaults(func=_cmd_data_check)
     s = dsub.add_parser("synth", help="write the synthetic dataset in the JIGSAWS layout")
-    s.add_argument("out")
-    s.add_argument("--users", type=int, default=8)
-    s.add_argument("--trials-per-user", type=int, default=3)
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--image-size", type=int, default=128)
-    s.add_argument("--no-video", action="store_true")
-    s.add_argument("-q", "--quiet", action="store_true")
+    s.add_argument("out", help="parent folder: the task folder Synthetic/ is written inside it")
+    s.add_argument("--users", type=_whole_number(1), default=8,
+                   help="number of users (default %(default)s, all the simulator has)")
+    s.add_argument("--trials-per-user", type=_whole_number(1), default=3,
+                   help="trials of each user (default %(default)s)")
+    s.add_argument("--seed", type=_seed, default=0, help="seed of the simulation (default %(default)s)")
+    s.add_argument("--image-size", type=_whole_number(32), default=128,
+                   help="side of the video frames in pixels, >= 32 (default %(default)s)")
+    s.add_argument("--no-video", action="store_true", help="write no videos, the slow part (default: write them)")
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_cmd_data_synth)
 
     st = sub.add_parser("study", help="studies beyond the suite's table")
     stsub = st.add_subparsers(dest="study_command", parser_class=_Parser)
+    st.set_defaults(func=_no_subcommand(st))
     u = stsub.add_parser("users", help="learning curve: MAE vs number of training users, per LOUO fold",
                          description="For each LOUO fold (its validation user drawn as `dvbench run` draws it) "
                                      "and n = 1 .. all its training users, fit each method on the first n "
@@ -312,20 +425,23 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--methods", nargs="*", help="methods with trajectory forecasts (default: hold kf-singer gru)")
     u.add_argument("--seeds", help="seeds of the learned methods, e.g. 0,1,2 or 0-4 (default 0); the others "
                                    "run once")
-    u.add_argument("--folds", nargs="*", help="only the folds that hold out these users, e.g. B,C")
+    u.add_argument("--folds", nargs="*", help="only the folds that hold out these users, e.g. B,C "
+                                              "(default: every fold)")
     u.add_argument("--max-users", type=int, help="largest number of training users (default: all of a fold's)")
     u.add_argument("--out", help="study folder (default runs/DATE-users-PRESET, numbered if taken)")
     u.add_argument("--resume", action="store_true", default=None,
                    help="continue the study in --out, skipping finished jobs")
-    u.add_argument("--device", help="torch device for methods that have one (default cpu)")
+    u.add_argument("--device", help="torch device of the methods that have one: cpu, cuda, cuda:N, mps; checked "
+                                    "against this machine's before anything runs (default cpu)")
     u.add_argument("--jobs", type=int, help="parallel jobs on this machine (joblib workers; default 1)")
     u.add_argument("--config", help="a TOML file of `dvbench run` options ([synthetic], [method_params.NAME]); "
-                                    "the horizons are fixed at 0.5, 1 and 2 s")
+                                    "the horizons are fixed at 0.5, 1 and 2 s (default: none)")
     u.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no table")
     u.set_defaults(func=_cmd_study_users)
 
     wn = sub.add_parser("windows", help="the evaluation windows, for models outside the registry")
     wsub = wn.add_subparsers(dest="windows_command", parser_class=_Parser)
+    wn.set_defaults(func=_no_subcommand(wn))
     we = wsub.add_parser("export", help="write every LOUO fold's evaluation windows to a documented file",
                          description="Write the windows `dvbench run` scores (every LOUO fold, stride 1) to FILE "
                                      "(.csv or .parquet), a JSON sidecar beside it (protocol, dataset "
@@ -336,13 +452,16 @@ def build_parser() -> argparse.ArgumentParser:
     we.add_argument("--preset", help=f"{' or '.join(registry.PRESETS)} (default quick): windows and horizons")
     we.add_argument("--t-obs", type=int, help="observed steps per window (default: the preset's, 20)")
     we.add_argument("--horizons", help="horizon steps, e.g. 1-20 (default: the preset's)")
-    we.add_argument("--rate-hz", type=float, help="row rate the dataset is resampled to (default 10)")
-    we.add_argument("--folds", nargs="*", help="only the folds that hold out these users, e.g. B,C")
+    we.add_argument("--rate-hz", type=_positive_float, help="row rate the dataset is resampled to, in Hz "
+                                                            "(default 10)")
+    we.add_argument("--folds", nargs="*", help="only the folds that hold out these users, e.g. B,C "
+                                               "(default: every fold)")
     we.add_argument("--seed", type=int, help="draws each fold's validation user as `dvbench run --seed` does "
                                              "(default 0)")
     we.add_argument("--inputs", action="store_true", help="also write the observed rows (kinematics, positions, "
                                                           "events; no labels) to FILE.inputs.csv / .parquet")
-    we.add_argument("--config", help="a TOML file of `dvbench run` options (its [synthetic] table too)")
+    we.add_argument("--config", help="a TOML file of `dvbench run` options (its [synthetic] table too) "
+                                     "(default: none)")
     we.set_defaults(func=_cmd_windows_export)
 
     sc = sub.add_parser("score", help="score forecasts made outside the registry, beside a run's methods",
@@ -353,8 +472,10 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("submission", help="the submission, .csv or .parquet, with its .json sidecar beside it")
     sc.add_argument("--windows", help="the export's sidecar (.json) the forecasts were made for (default: the "
                                       "protocol in the submission's sidecar, else the --against run's)")
-    sc.add_argument("--against", help="a finished `dvbench run` folder whose methods go beside the submission")
-    sc.add_argument("--methods", nargs="*", help="only these methods of the --against run, e.g. hold kf-singer")
+    sc.add_argument("--against", help="a finished `dvbench run` folder whose methods go beside the submission "
+                                      "(default: none, the submission alone)")
+    sc.add_argument("--methods", nargs="*", help="only these methods of the --against run, e.g. hold kf-singer "
+                                             "(default: all of them)")
     sc.add_argument("--dataset", help="the dataset spec (default: the export's, the sidecar's or the run's)")
     sc.add_argument("--name", help="the submission's name in the tables (default: the sidecar's method)")
     sc.add_argument("--oracle", action="store_true", help="declare it an oracle (it reads labels of observed rows)")
@@ -366,7 +487,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     pf = sub.add_parser("perf", help="speed benchmarks")
     pf.add_argument("target", help="what to time: " + (", ".join(PERF_TARGETS) or "none installed"))
-    pf.add_argument("rest", nargs=argparse.REMAINDER)
+    pf.add_argument("rest", nargs=argparse.REMAINDER, help="the target's own options: see `dvbench perf "
+                                                           "TARGET --help`")
     pf.set_defaults(func=_cmd_perf)
     return p
 
@@ -380,8 +502,7 @@ def main(argv=None) -> int:
     try:
         args = parser.parse_args(argv)
         if not getattr(args, "func", None):
-            parser.print_help()
-            return 2
+            raise UsageError(f"choose a command: {', '.join(_choices(parser))}; see `dvbench --help`")
         return args.func(args)
     except UsageError as e:
         print(f"dvbench: error: {e}", file=sys.stderr)

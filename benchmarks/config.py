@@ -19,10 +19,13 @@ at its top level, plus the tables ``[synthetic]`` (``make_synthetic`` arguments)
 
 from __future__ import annotations
 
+import math
 import re
 from collections import Counter
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+
+from dvbase.conformal import ConformalPredictor, check_level
 
 from . import registry
 
@@ -225,6 +228,100 @@ def check_executor(text: str) -> str:
     return text
 
 
+def check_device(text, what: str = "--device", *, here: bool = True) -> str:
+    """A torch device this machine has: ``cpu`` always, else what torch can use.
+
+    ``cpu`` is accepted without importing torch; any other string is parsed by
+    ``torch.device`` and must name a device present here (``cuda`` / ``cuda:N`` with
+    N below the number of CUDA devices, ``mps`` where available, any other type
+    torch can allocate a tensor on).
+
+    Parameters
+    ----------
+    text : str
+    what : str, default "--device"
+        The option's name in the messages.
+    here : bool, default True
+        The jobs run on this machine. False (a Dask cluster's workers): only check
+        that torch, where it is installed here, can parse the string.
+
+    Raises
+    ------
+    ConfigError
+        Not a device string, or a device this machine (or its torch) does not have.
+    """
+    if text == "cpu":
+        return text
+    if not isinstance(text, str) or not text.strip():
+        raise ConfigError(f"bad {what} {text!r}; allowed: cpu, or cuda, cuda:N, mps where torch has them")
+    try:
+        import torch
+    except ImportError:
+        if not here:
+            return text
+        raise ConfigError(f"bad {what} {text!r}: torch is not installed; allowed: cpu") from None
+    if not here:
+        try:
+            torch.device(text)
+        except (RuntimeError, ValueError, TypeError):
+            raise ConfigError(f"bad {what} {text!r}: not a torch device; allowed: e.g. cpu, cuda, cuda:N, mps") \
+                from None
+        return text
+    available = ["cpu"]
+    n_cuda = torch.cuda.device_count() if torch.cuda.is_available() else 0
+    if n_cuda:
+        available += ["cuda"] + [f"cuda:{i}" for i in range(n_cuda)]
+    mps = getattr(torch.backends, "mps", None)
+    if mps is not None and mps.is_available():
+        available.append("mps")
+    allowed = f"allowed here: {', '.join(available)}"
+    try:
+        dev = torch.device(text)
+    except (RuntimeError, ValueError, TypeError):
+        raise ConfigError(f"bad {what} {text!r}: not a torch device; {allowed}") from None
+    if dev.type == "cuda":
+        if not n_cuda:
+            raise ConfigError(f"bad {what} {text!r}: torch {torch.__version__} sees no CUDA device; {allowed}")
+        if dev.index is not None and dev.index >= n_cuda:
+            raise ConfigError(f"bad {what} {text!r}: this machine has {n_cuda} CUDA device(s); {allowed}")
+    elif dev.type == "mps":
+        if "mps" not in available:
+            raise ConfigError(f"bad {what} {text!r}: torch {torch.__version__} has no MPS device; {allowed}")
+    elif dev.type == "meta":
+        raise ConfigError(f"bad {what} {text!r}: the meta device holds no data; {allowed}")
+    elif dev.type != "cpu":
+        try:
+            torch.empty(0, device=dev)
+        except Exception:  # torch's message is several lines; the device is not usable here
+            raise ConfigError(f"bad {what} {text!r}: torch {torch.__version__} cannot use it; {allowed}") from None
+    return text
+
+
+def check_folder(path, what: str) -> None:
+    """Raise unless ``path`` is a folder or can be made one (its nearest existing parent is a folder).
+
+    Parameters
+    ----------
+    path : str or Path or None
+        The folder (None: nothing to check).
+    what : str
+        The option's name in the message (``"--out"``).
+
+    Raises
+    ------
+    ConfigError
+        ``path`` or one of its parents is a file.
+    """
+    if path is None:
+        return
+    p = Path(path).expanduser()
+    for q in (p, *p.parents):
+        if q.exists():
+            if not q.is_dir():
+                raise ConfigError(f"bad {what} {str(path)!r}: {q} is a file, not a folder")
+            return
+
+
 def read_toml(path, what: str) -> dict:
     """A TOML file as a dict; a clear one-line error when it cannot be read.
 
@@ -276,9 +373,14 @@ def _normalise(values: dict, source: str) -> dict:
             out["seeds"] = parse_seeds(out["seeds"], "--seeds" if on_cli else "seeds")
         except ConfigError as e:
             raise ConfigError(str(e) if on_cli else f"{source}: {e}") from None
-    for key in ("methods", "folds"):
+    for key, what in (("methods", "method name (see `dvbench methods`)"), ("folds", "held-out user, e.g. B,C")):
         if key in out and out[key] is not None:
-            out[key] = split_list(out[key]) or None
+            out[key] = split_list(out[key])
+            if not out[key]:  # an empty list is not "all": say so instead of running everything
+                name = f"--{key}" if source == "command line" else f"{source}: {key}"
+                raise ConfigError(f"{name} needs at least one {what}; leave it out for the default")
+    if "device" in out and not isinstance(out["device"], str):
+        raise ConfigError(f"{source}: device must be a string such as 'cpu' or 'cuda', got {out['device']!r}")
     for key, typ in (("t_obs", int), ("jobs", int), ("seed", int)):
         if key in out and (not isinstance(out[key], int) or isinstance(out[key], bool)):
             raise ConfigError(f"{source}: {key} must be a whole number, got {out[key]!r}")
@@ -294,7 +396,8 @@ def _normalise(values: dict, source: str) -> dict:
     return out
 
 
-def resolve_config(cli: dict | None = None, config_file: str | None = None) -> RunConfig:
+def resolve_config(cli: dict | None = None, config_file: str | None = None, *,
+                   device_check: bool = True) -> RunConfig:
     """Merge defaults, the preset, a config file and command-line options.
 
     Parameters
@@ -303,11 +406,16 @@ def resolve_config(cli: dict | None = None, config_file: str | None = None) -> R
         Options given on the command line (only those given: None values are dropped).
     config_file : str, optional
         A TOML file with any :class:`RunConfig` fields.
+    device_check : bool, default True
+        Check that ``device`` is one this machine has (:func:`check_device`; torch
+        is imported only for a device other than ``cpu``). Off for commands that
+        fit nothing.
 
     Raises
     ------
     ConfigError
-        An unknown preset or option, a bad value, an unreadable file.
+        An unknown preset or option, a bad value (a device this machine does not
+        have, an ``out`` or ``cache_dir`` that is a file), an unreadable file.
     """
     cli = _normalise({k: v for k, v in (cli or {}).items() if v is not None}, "command line")
     file_values = _normalise(read_toml(config_file, "config file"), f"config file {config_file}") \
@@ -320,12 +428,33 @@ def resolve_config(cli: dict | None = None, config_file: str | None = None) -> R
         raise ConfigError(f"t_obs must be >= 1, got {config.t_obs}")
     if config.jobs < 1:
         raise ConfigError(f"bad --jobs {config.jobs}; allowed: a whole number >= 1")
-    if not config.rate_hz or float(config.rate_hz) <= 0:
-        raise ConfigError(f"rate_hz must be > 0, got {config.rate_hz!r}")
+    if (not isinstance(config.rate_hz, (int, float)) or isinstance(config.rate_hz, bool)
+            or not math.isfinite(config.rate_hz) or config.rate_hz <= 0):
+        raise ConfigError(f"rate_hz must be a finite number > 0, got {config.rate_hz!r}")
+    if not 0 <= config.seed <= MAX_SEED:
+        raise ConfigError(f"bad --seed {config.seed}; allowed: a whole number 0..{MAX_SEED}")
     check_executor(config.executor)
+    here = config.executor == "local"  # a Dask cluster's workers have devices this machine may lack
+    if device_check and "device" in cli:
+        check_device(config.device, here=here)
+    elif device_check:
+        try:
+            check_device(config.device, "device", here=here)
+        except ConfigError as e:
+            raise ConfigError(f"config file {config_file}: {e}") from None
+    check_folder(config.out, "--out")
+    check_folder(config.cache_dir, "--cache-dir")
     if config.resume and not config.out:
         raise ConfigError("--resume needs --out DIR (the run folder to continue)")
     for m in list(config.methods or []) + list(config.method_params):
-        if m not in registry.names():
-            raise ConfigError(f"unknown method {m!r}; allowed: {', '.join(registry.names())}")
+        try:
+            spec = registry.get(m)
+        except KeyError as e:
+            raise ConfigError(e.args[0]) from None
+        level = config.method_params.get(m, {}).get("level")
+        if spec.factory is ConformalPredictor and level is not None:
+            try:
+                check_level(level)
+            except ValueError as e:
+                raise ConfigError(f"[method_params.{m}] {e}") from None
     return config

@@ -5,11 +5,19 @@ in :data:`METHOD_MODULES`. A method has a factory (usually the predictor class),
 one-line description that ``dvbench methods`` prints, what inputs it needs, and
 hyperparameters per preset. The tasks it does and whether it is an oracle are the
 predictor's own (its ``tasks`` and ``oracle``), not declared again here.
+
+A wrapper around any registered method is named by its call: ``conformal(kf-singer)``
+(split-conformal regions, :class:`dvbase.conformal.ConformalPredictor`) or
+``temperature(hsmm)`` (temperature-scaled state forecasts,
+:class:`dvbase.temperature.TemperatureScaledPredictor`). :func:`get` makes such a
+spec on demand; :func:`names` lists the registered methods only, so a run of every
+method does not grow by its wrappers.
 """
 
 from __future__ import annotations
 
 import importlib
+import re
 import sys
 from dataclasses import dataclass, field
 from typing import Callable
@@ -45,6 +53,9 @@ class MethodSpec:
     seeded : bool or None
         Whether ``--seeds`` runs the method once per seed (see :attr:`per_seed`);
         None (the default) decides from the predictor.
+    inner : str or None
+        For a wrapper (``conformal(NAME)``), the wrapped method's name: the factory
+        then takes the wrapped predictor as ``estimator``.
     """
 
     name: str
@@ -53,6 +64,7 @@ class MethodSpec:
     needs: tuple = ()
     presets: dict = field(default_factory=dict)
     seeded: bool | None = None
+    inner: str | None = None
 
     @property
     def per_seed(self) -> bool:
@@ -107,10 +119,14 @@ class MethodSpec:
         **overrides
             Hyperparameters that replace the preset's.
         """
-        return self.factory(**{**self.params(preset), **overrides})
+        params = {**self.params(preset), **overrides}
+        if self.inner is not None and "estimator" not in params:
+            params["estimator"] = get(self.inner).make(preset)
+        return self.factory(**params)
 
 
 _REGISTRY: dict[str, MethodSpec] = {}
+_WRAPPED: dict[str, MethodSpec] = {}  # wrapper specs made by get(), e.g. "conformal(kf-singer)"
 _ORIGIN: dict[str, str] = {}  # method name -> the module that registered it
 _loaded = False
 
@@ -143,12 +159,41 @@ def names() -> list[str]:
     return list(_REGISTRY)
 
 
+WRAPPERS = {
+    "conformal": ("dvbase.conformal", "ConformalPredictor", "trajectory",
+                  "split-conformal 95 % regions (per arm and horizon, calibrated on the validation user)"),
+    "temperature": ("dvbase.temperature", "TemperatureScaledPredictor", "state",
+                    "state forecasts temperature-scaled on the validation user"),
+}
+"""Wrapper name -> (module, class, task the wrapped method must do, description)."""
+
+
 def get(name: str) -> MethodSpec:
-    """The method called ``name``; a KeyError lists the allowed names."""
+    """The method called ``name``, or a wrapper of one (``conformal(kf-singer)``).
+
+    Raises
+    ------
+    KeyError
+        An unknown method (the message lists the allowed names and wrappers), or a
+        wrapper around a method without the task it wraps.
+    """
     _load()
-    if name not in _REGISTRY:
-        raise KeyError(f"unknown method {name!r}; allowed: {', '.join(_REGISTRY)}")
-    return _REGISTRY[name]
+    if name in _REGISTRY:
+        return _REGISTRY[name]
+    if name in _WRAPPED:
+        return _WRAPPED[name]
+    m = re.fullmatch(r"\s*([a-z]+)\((.+)\)\s*", name)
+    if m is None or m.group(1) not in WRAPPERS:
+        raise KeyError(f"unknown method {name!r}; allowed: {', '.join(_REGISTRY)}, "
+                       f"or a wrapper {', '.join(w + '(NAME)' for w in WRAPPERS)}")
+    inner = get(m.group(2).strip())
+    module, cls, task, what = WRAPPERS[m.group(1)]
+    if task not in inner.tasks:
+        raise KeyError(f"{name}: {inner.name!r} makes no {task} forecasts (it does {', '.join(inner.tasks)})")
+    spec = MethodSpec(f"{m.group(1)}({inner.name})", getattr(importlib.import_module(module), cls),
+                      f"{what}, of {inner.name}: {inner.description}", needs=inner.needs, inner=inner.name)
+    _WRAPPED[name] = _WRAPPED[spec.name] = spec
+    return spec
 
 
 def all_specs() -> list[MethodSpec]:

@@ -189,10 +189,15 @@ def _suite_params(spec, config: RunConfig, parallel: bool, progress: bool, seed:
     sets ``random_state`` (``seed`` for a job of one of ``--seeds``, else the run's
     seed), ``device`` and ``progress`` / ``verbose`` (off with ``-q`` and in workers)
     over the preset's values, and ``t_obs`` and ``horizon`` (the run's window and
-    longest horizon) unless the preset sets them.
+    longest horizon) unless the preset sets them. A wrapper's ``estimator`` is its
+    wrapped method made in the same way (with that method's ``method_params``).
     """
     params = spec.params(config.preset)
     overrides = dict(config.method_params.get(spec.name, {}))
+    if spec.inner is not None and "estimator" not in overrides:
+        # a wrapper (conformal(NAME)): the wrapped method with its own run settings
+        inner = registry.get(spec.inner)
+        params["estimator"] = inner.factory(**_suite_params(inner, config, parallel, progress, seed))
     try:
         have = spec.factory(**params).get_params(deep=False)
     except Exception:  # a broken method: its jobs fail (and are recorded), the others run
