@@ -15,6 +15,11 @@ Each page of :data:`RUN_PAGES` is executed top to bottom in a fresh folder:
   only in the JIGSAWS test (a real copy is linked as ``JIGSAWS/Suturing``), and
   ``<!-- docs-test: skip (why) -->`` leaves it out, saying why in the page's source.
 
+Each Python block of the walkthrough must also stand alone, so a reader can paste any one
+of them: it compiles, and every name it uses it imports, defines or assigns itself, before
+the statement that uses it (or it is a builtin); what a block takes from an earlier one
+it reads from a file (see :func:`undefined_names`).
+
 The other pages (method notes written as fragments) are checked more lightly: their
 Python blocks must compile and their imports resolve. Every relative link and image
 in docs/ and the README must point to a file that exists.
@@ -26,12 +31,14 @@ runs it and prints what each block printed.
 from __future__ import annotations
 
 import ast
+import builtins
 import contextlib
 import io
 import os
 import re
 import shlex
 import subprocess
+import symtable
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -280,6 +287,86 @@ def _run_blocks(page, cwd, jigsaws, check, echo) -> int:
     return ran
 
 
+# ------------------------------------------------------------------ blocks that stand alone
+_NEW_SCOPE = (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef, ast.Lambda, ast.ListComp, ast.SetComp,
+              ast.DictComp, ast.GeneratorExp)
+
+
+def _top_level_nodes(stmt: ast.AST):
+    """The nodes of a top-level statement that run in the module's scope (not in a body of a
+    def, class, lambda or comprehension; a def's or class's own name is still yielded)."""
+    todo = [stmt]
+    while todo:
+        node = todo.pop()
+        yield node
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            todo += node.decorator_list + getattr(node, "bases", []) + [k.value for k in getattr(node, "keywords", [])]
+            if not isinstance(node, ast.ClassDef):
+                todo += node.args.defaults + [d for d in node.args.kw_defaults if d is not None]
+        elif not isinstance(node, _NEW_SCOPE):
+            todo += list(ast.iter_child_nodes(node))
+
+
+def _binds(stmt: ast.AST) -> set[str]:
+    """Names a top-level statement binds in the module's scope."""
+    out = set()
+    for node in _top_level_nodes(stmt):
+        if isinstance(node, ast.Name) and isinstance(node.ctx, (ast.Store, ast.Del)):
+            out.add(node.id)
+        elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            out.add(node.name)
+        elif isinstance(node, (ast.Import, ast.ImportFrom)):
+            out |= {a.asname or a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ExceptHandler) and node.name:
+            out.add(node.name)
+    return out
+
+
+def undefined_names(code: str, filename: str = "<block>") -> set[str]:
+    """Names a block uses without binding them itself: what it would need from another block.
+
+    Every scope (module, functions, classes, comprehensions) is read with :mod:`symtable`:
+    a global name it loads must be assigned, defined or imported somewhere in the block,
+    or be a builtin. At the top level the order counts too: a name a statement loads is
+    bound by that statement or an earlier one (a function body may use a name assigned
+    after the ``def``: it runs later).
+
+    Parameters
+    ----------
+    code : str
+        The block's source; a ``SyntaxError`` propagates.
+    filename : str
+        For the error messages.
+
+    Returns
+    -------
+    set of str
+    """
+    known = set(dir(builtins))
+    top = symtable.symtable(code, filename, "exec")
+    bound = {s.get_name() for s in top.get_symbols() if s.is_assigned() or s.is_imported()}
+    missing, tables = set(), [top]
+    while tables:
+        t = tables.pop()
+        for s in t.get_symbols():
+            if s.is_declared_global() and s.is_assigned():
+                bound.add(s.get_name())
+        tables += t.get_children()
+    tables = [top]
+    while tables:
+        t = tables.pop()
+        missing |= {s.get_name() for s in t.get_symbols()
+                    if s.is_referenced() and s.is_global() and s.get_name() not in bound | known}
+        tables += t.get_children()
+    seen = set(known)
+    for stmt in ast.parse(code, filename).body:
+        here = _binds(stmt)
+        loads = {n.id for n in _top_level_nodes(stmt) if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Load)}
+        missing |= loads - seen - here
+        seen |= here
+    return missing
+
+
 def _link_jigsaws(cwd: Path, root: Path) -> None:
     (cwd / "JIGSAWS").mkdir(exist_ok=True)
     os.symlink(root, cwd / "JIGSAWS" / "Suturing")
@@ -316,6 +403,29 @@ def test_walkthrough_on_synthetic_data(tmp_path):
     assert ran >= 6
     assert (tmp_path / "runs" / "first" / "metrics.csv").is_file()
     assert (tmp_path / "runs" / "mle" / "metrics.csv").is_file()
+
+
+def test_standalone_rules():
+    assert undefined_names("import csv\nrows = list(csv.DictReader(open('a.csv')))\nprint(len(rows))") == set()
+    assert undefined_names("rows = list(csv.DictReader(open('a.csv')))") == {"csv"}
+    assert undefined_names("def f(x):\n    return csv.reader(x) + [y for y in x if y > limit]") == {"csv", "limit"}
+    assert undefined_names("def f():\n    return limit\nlimit = 3\nprint(f())") == set()
+    assert undefined_names("print(later)\nlater = 1") == {"later"}
+    assert undefined_names("for i in range(3):\n    total = i\nprint(total, [j * i for j in range(i)])") == set()
+    assert undefined_names("class A:\n    x = 1\n    y = x + z") == {"z"}
+    assert undefined_names("import os.path\nprint(os.sep)\ntry:\n    pass\nexcept OSError as e:\n    print(e)") == set()
+
+
+def test_walkthrough_python_blocks_stand_alone():
+    """Any one python block of the walkthrough can be pasted alone (after the commands before it)."""
+    blocks = [b for b in parse_page(DOCS / "walkthrough.md") if b.lang == "python"]
+    assert blocks
+    for b in blocks:
+        where = f"walkthrough.md:{b.line}"
+        compile(b.text, where, "exec")
+        missing = undefined_names(b.text, where)
+        assert not missing, (f"{where}: the block uses {sorted(missing)} without importing or defining them; "
+                             "each block carries its own imports and reads what an earlier block made from its file")
 
 
 @pytest.mark.jigsaws
