@@ -25,7 +25,7 @@ import numpy as np
 
 from dvbase.data import make_windows
 from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
-from dvbase.metrics import classification_scores, state_scores, trajectory_scores
+from dvbase.metrics import classification_scores, reliability_bins, state_scores, trajectory_scores
 
 from .cache import ModelCache
 
@@ -209,21 +209,30 @@ def score_forecasts(windows, forecasts: dict, horizons, dataset: str, method: st
         Steps scored.
     dataset, method, fold : str
         Written in every row.
+
+    Raises
+    ------
+    ValueError
+        A forecast that cannot be scored (e.g. a covariance that is not positive
+        definite), with the method and fold named.
     """
     rows = []
 
     def add(task, scores):
         rows.extend({"dataset": dataset, "method": method, "task": task, "fold": fold, **r} for r in scores)
 
-    if TRAJECTORY in forecasts:
-        add(TRAJECTORY, trajectory_scores(windows, forecasts[TRAJECTORY], list(horizons)))
-    if STATE in forecasts:
-        add(STATE, state_scores(windows, forecasts[STATE], list(horizons)))
-    if ESTIMATE in forecasts:
-        sc = classification_scores(windows.states[:, -1], forecasts[ESTIMATE])
-        if sc["n"]:
-            add(ESTIMATE, [{"horizon_step": 0, "horizon_s": 0.0, "variable": "state", "metric": m,
-                            "value": float(sc[m]), "n": sc["n"]} for m in ("accuracy", "macro_f1", "brier")])
+    try:
+        if TRAJECTORY in forecasts:
+            add(TRAJECTORY, trajectory_scores(windows, forecasts[TRAJECTORY], list(horizons)))
+        if STATE in forecasts:
+            add(STATE, state_scores(windows, forecasts[STATE], list(horizons)))
+        if ESTIMATE in forecasts:
+            sc = classification_scores(windows.states[:, -1], forecasts[ESTIMATE])
+            if sc["n"]:  # every metric classification_scores gives (accuracy, ..., ece, log_loss)
+                add(ESTIMATE, [{"horizon_step": 0, "horizon_s": 0.0, "variable": "state", "metric": m,
+                                "value": float(v), "n": sc["n"]} for m, v in sc.items() if m != "n"])
+    except ValueError as e:
+        raise ValueError(f"{method} on fold {fold}: {e}") from e
     return rows
 
 
@@ -261,7 +270,9 @@ def prediction_sample(windows, forecasts: dict, rate_hz: float) -> dict:
     -------
     dict of ndarray
         ``trial_id``, ``rate_hz``; with states: ``state_step`` (steps ahead),
-        ``state_t`` (row predicted), ``state_true``, ``state_pred``, ``state_conf``;
+        ``state_t`` (row predicted), ``state_true``, ``state_pred``, ``state_conf``, and
+        ``rel_count``, ``rel_conf``, ``rel_correct`` (n_bins,): the reliability bins of
+        every window's state forecast at that step (:func:`dvbase.metrics.reliability_bins`);
         with an estimator: ``estimate_t``, ``estimate_true``, ``estimate_pred``; with
         trajectories: ``traj_t``, ``traj_observed`` (t_obs, r), ``traj_true`` (H, r),
         ``traj_mean`` (H, r), optional ``traj_cov`` (H, r, r), ``target_names``.
@@ -279,6 +290,9 @@ def prediction_sample(windows, forecasts: dict, rate_hz: float) -> dict:
                    state_true=np.asarray(windows.future_states[sel, step - 1]),
                    state_pred=probs[sel, step - 1].argmax(axis=1),
                    state_conf=probs[sel, step - 1].max(axis=1))
+        # every window's, not only the sample trial's: the folds' bins add up to a reliability diagram
+        bins = reliability_bins(np.asarray(windows.future_states[:, step - 1]), probs[:, step - 1])
+        out.update(rel_count=bins.count, rel_conf=bins.confidence, rel_correct=bins.correct)
     if ESTIMATE in forecasts:
         b = forecasts[ESTIMATE]
         out.update(estimate_t=windows.t[sel], estimate_true=np.asarray(windows.states[sel, -1]),

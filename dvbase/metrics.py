@@ -11,29 +11,78 @@ arm's end-effector from the camera, the norm of its position). Metrics:
   out) per variable;
 - ``ade`` (mean Euclidean error of an arm over steps 1..h) and ``fde`` (at step h),
   variables ``arm1``, ``arm2`` and ``arms`` (their mean);
-- where a covariance exists: ``nll`` (Gaussian negative log-likelihood, nats; per
-  variable from the marginal, ``all`` from the full r-dim covariance) and
-  ``coverage95`` (share of truths inside the 95 % interval: per variable
-  ``|e| <= 1.96 sigma``, ``all`` the 95 % ellipsoid).
+- where a covariance exists (a method without one gets none of these rows):
+
+  - ``nll`` (Gaussian negative log-likelihood, nats; per variable from the marginal,
+    ``all`` from the full r-dim covariance);
+  - ``coverage95`` per variable (share of truths with ``|e| <= 1.96 sigma``);
+  - ``crps`` per variable (mm): the CRPS of the marginal N(mean, sigma^2), closed
+    form (``scoringrules.crps_normal``);
+  - ``interval95`` per variable (mm): the interval score (Gneiting & Raftery 2007)
+    of the central 95 % interval ``[l, u] = mean -/+ 1.96 sigma``, unscaled:
+    ``(u - l) + (2 / alpha) (l - y)`` below it, ``+ (2 / alpha) (y - u)`` above it,
+    alpha = 0.05 (``scoringrules.interval_score``);
+  - ``energy`` per arm (``arm1``, ``arm2``; mm): the energy score
+    ``E||X - y|| - E||X - X'|| / 2`` of the arm's 3-D Gaussian marginal, estimated
+    with ``scoringrules.es_ensemble`` (0.10's name of ``energy_score``, now a
+    deprecated alias; estimator ``akr_circperm``) from
+    :data:`ENERGY_MEMBERS` fixed draws of the Gaussian (see :func:`energy_draws`);
+  - ``coverage50``, ``coverage80``, ``coverage90``, ``coverage95``, ``coverage99``
+    (:data:`COVERAGE_LEVELS`) per arm (``arm1``, ``arm2``: share of truths with
+    Mahalanobis^2 <= chi2.ppf(level, 3) under the arm's 3x3 marginal) and for
+    ``all`` (the r-dim ellipsoid, chi2.ppf(level, r)).
 
 State metrics (variable ``state``): ``accuracy``, ``macro_f1`` (over the states that
-occur in the truth at that step) and ``brier`` (sum over states of the squared
-probability error, averaged over frames). Unlabeled frames (-1) are left out.
+occur in the truth at that step), ``brier`` (sum over states of the squared
+probability error, averaged over frames), ``ece`` (expected calibration error of the
+top-label confidence: :data:`ECE_BINS` equal-width bins on [0, 1], right-closed,
+``sum_b (n_b / n) |accuracy_b - mean confidence_b|``) and ``log_loss`` (mean of
+``-log p(true state)``, p clipped at 1e-12, nats). Unlabeled frames (-1) are left
+out. :func:`reliability_bins` gives the per-bin counts behind ``ece``, to be summed
+over folds for a reliability diagram.
 """
 
 from __future__ import annotations
 
 import re
-from typing import Iterable, Sequence
+from functools import lru_cache
+from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
-from scipy.stats import chi2
+import scoringrules as sr
+from scipy.stats import chi2, norm, qmc
 
 from .data.trial import UNLABELED
 from .forecast import StateForecast, TrajectoryForecast
 
 COLUMNS = ("horizon_step", "horizon_s", "variable", "metric", "value", "n")
-_Z95 = 1.959963984540054
+_Z95 = 1.959963984540054  # Phi^-1(0.975): the central 95 % interval is mean -/+ _Z95 sigma
+_ALPHA95 = 0.05  # scoringrules' interval_score takes the miscoverage alpha of a 1 - alpha interval
+
+COVERAGE_LEVELS = (50, 80, 90, 95, 99)
+"""Nominal levels (%) of the per-arm and ``all`` coverage rows, ``coverage{LL}``."""
+
+ENERGY_MEMBERS = 64
+"""Draws M of each arm's Gaussian for the energy score (a power of 2).
+
+With ``akr_circperm`` (O(M) per forecast; the default ``nrg`` is O(M^2)) the energy
+rows of a job of N = 5000 windows x 20 steps x 2 arms take about 1.2 s on one
+core at M = 64 (twice that at 128). Measured against M = 2^16 draws on 1000 random
+anisotropic 3-D Gaussians, truths inside and far outside them: with
+:data:`ENERGY_SEED` the mean over windows (what a results row holds) is off by
+-0.6 % and one window's score by 1.7 % rms; over 40 seeds, 1.1 % rms (at most 3 %)
+and 2.3 %. Plain pseudo-random draws at M = 64 are off by 5.3 % and 10.5 %. The
+same draws serve every window and method (common random numbers), so the error
+shifts methods with a similar spread alike. ``tests/test_proper_scores.py`` checks
+it against an independent large-M estimate.
+"""
+ENERGY_SEED = 20070101
+"""Scrambling seed of :func:`energy_draws`: the energy scores are deterministic."""
+
+ECE_BINS = 15
+"""Equal-width confidence bins on [0, 1] of ``ece`` and :func:`reliability_bins`."""
+
+_ES_CHUNK = 256  # windows per es_ensemble call: keeps the (chunk, M, 3) arrays in cache
 
 
 class Scores:
@@ -149,6 +198,75 @@ def _err_metrics(e, y, step, rate, name):
     return rows
 
 
+@lru_cache(maxsize=8)
+def _energy_draws(M: int, seed: int, d: int) -> np.ndarray:
+    if M < 2 or M & (M - 1):
+        raise ValueError(f"energy-score members must be a power of 2 >= 2, got {M}")
+    K = M // 2
+    u = qmc.Sobol(d=2 * d, scramble=True, seed=seed).random_base2(int(np.log2(K)))
+    w = norm.ppf(u)  # scrambled Sobol' points are inside (0, 1)
+    a, b = w[:, :d], w[:, d:]
+    z = np.concatenate([(a + b), (a - b)]) / np.sqrt(2.0)
+    z.setflags(write=False)
+    return z
+
+
+def energy_draws(M: int = ENERGY_MEMBERS, seed: int = ENERGY_SEED, d: int = 3) -> np.ndarray:
+    """The standard-normal draws behind the energy score, shape (M, d).
+
+    A randomised quasi-Monte-Carlo sample: ``(a, b)`` are the K = M / 2 points of a
+    scrambled 2d-dim Sobol' sequence mapped to N(0, I_2d), and the members are
+    ``(a + b) / sqrt 2`` then ``(a - b) / sqrt 2``. Each member is N(0, I_d), and
+    members m and m + K are independent, which is the pair ``akr_circperm`` uses
+    for ``E||X - X'||``; their difference ``sqrt 2 b`` is a d-dim Sobol' set, so that
+    spread term (the larger error of plain draws) is estimated well. The forecast
+    members of a window are ``mean + L z`` (L its Cholesky factor): the same draws
+    for every window and method (common random numbers).
+
+    Parameters
+    ----------
+    M : int, default :data:`ENERGY_MEMBERS`
+        A power of 2.
+    seed : int, default :data:`ENERGY_SEED`
+    d : int, default 3
+
+    Returns
+    -------
+    ndarray, shape (M, d)
+        Read-only.
+    """
+    return _energy_draws(int(M), int(seed), int(d))
+
+
+def _cholesky(c: np.ndarray) -> np.ndarray:
+    """Cholesky factors of a stack of covariances, (n, d, d); ValueError if one is not PD."""
+    try:
+        return np.linalg.cholesky(c)
+    except np.linalg.LinAlgError:
+        raise ValueError("forecast covariance is not positive definite") from None
+
+
+def _energy_scores(y: np.ndarray, mu: np.ndarray, chol: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Energy score of N(mu_n, L_n L_n^T) at y_n from the members mu_n + L_n z_m, shape (n,)."""
+    out = np.empty(len(y))
+    for i in range(0, len(y), _ES_CHUNK):
+        s = slice(i, i + _ES_CHUNK)
+        members = mu[s, None, :] + z @ np.swapaxes(chol[s], 1, 2)  # (n, M, d)
+        out[s] = sr.es_ensemble(y[s], members, estimator="akr_circperm", backend="numpy")
+    return out
+
+
+@lru_cache(maxsize=None)
+def _chi2_radii(dim: int) -> tuple:
+    return tuple(chi2.ppf(lv / 100, dim) for lv in COVERAGE_LEVELS)
+
+
+def _coverage_rows(step, rate, name, maha, dim):
+    """``coverage{LL}`` rows: share of Mahalanobis^2 within chi2.ppf(LL %, dim)."""
+    return [_row(step, rate, name, f"coverage{lv}", np.mean(maha <= q), len(maha))
+            for lv, q in zip(COVERAGE_LEVELS, _chi2_radii(int(dim)))]
+
+
 def trajectory_scores(truth, forecast: TrajectoryForecast, steps: Sequence[int] | None = None, *,
                       rate_hz: float | None = None, target_names: Sequence[str] | None = None) -> Scores:
     """Trajectory metrics per horizon step.
@@ -170,6 +288,15 @@ def trajectory_scores(truth, forecast: TrajectoryForecast, steps: Sequence[int] 
     Returns
     -------
     Scores
+        The rows of the module docstring; the covariance rows (``nll``,
+        ``coverage{LL}``, ``crps``, ``interval95``, ``energy``) only where the forecast
+        has a ``cov``.
+
+    Raises
+    ------
+    ValueError
+        Shapes that do not match, or a covariance that is not positive definite
+        where a truth is scored.
     """
     windows, rate = _truth_and_rate(truth, rate_hz)
     y_all = np.asarray(windows.future_targets if windows is not None else truth, dtype=np.float64)
@@ -187,11 +314,11 @@ def trajectory_scores(truth, forecast: TrajectoryForecast, steps: Sequence[int] 
     logdet = maha = None
     if cov is not None:
         ok = np.isfinite(y).all(axis=2)
-        sign, logdet = np.linalg.slogdet(cov)
-        if (sign[ok] <= 0).any():
-            raise ValueError("forecast covariance is not positive definite")
+        _cholesky(cov[ok])  # a sign check of the determinant misses an even number of negative eigenvalues
+        logdet = np.linalg.slogdet(cov)[1]
         e0 = np.where(np.isfinite(e), e, 0.0)
         maha = np.einsum("nhi,nhi->nh", e0, np.linalg.solve(cov, e0[..., None])[..., 0])
+        draws = energy_draws()
     var = None if cov is None else np.diagonal(cov, axis1=2, axis2=3)
     for s in _steps(steps, H):
         h = s - 1
@@ -201,10 +328,15 @@ def trajectory_scores(truth, forecast: TrajectoryForecast, steps: Sequence[int] 
                 ok = np.isfinite(e[:, h, j])
                 if ok.any():
                     v, ee = var[ok, h, j], e[ok, h, j]
+                    sd, yy, mm = np.sqrt(v), y[ok, h, j], mu[ok, h, j]
                     rows.append(_row(s, rate, name, "nll",
                                      np.mean(0.5 * (np.log(2 * np.pi * v) + ee ** 2 / v)), ok.sum()))
                     rows.append(_row(s, rate, name, "coverage95",
-                                     np.mean(np.abs(ee) <= _Z95 * np.sqrt(v)), ok.sum()))
+                                     np.mean(np.abs(ee) <= _Z95 * sd), ok.sum()))
+                    rows.append(_row(s, rate, name, "crps", np.mean(sr.crps_normal(yy, mm, sd)), ok.sum()))
+                    # scoringrules returns the unscaled score: width + (2 / alpha) * miss
+                    rows.append(_row(s, rate, name, "interval95", np.mean(sr.interval_score(
+                        yy, mm - _Z95 * sd, mm + _Z95 * sd, _ALPHA95)), ok.sum()))
         fde_all, ade_all = [], []
         for k, cols in groups.items():
             pd, yd = np.linalg.norm(mu[:, h, cols], axis=1), np.linalg.norm(y[:, h, cols], axis=1)
@@ -217,6 +349,16 @@ def trajectory_scores(truth, forecast: TrajectoryForecast, steps: Sequence[int] 
                 rows.append(_row(s, rate, f"arm{k}", "fde", fde.mean(), ok.sum()))
                 ade_all.append(ade.mean())
                 fde_all.append(fde.mean())
+            if cov is not None:
+                ok = np.isfinite(y[:, h, cols]).all(axis=1)
+                if ok.any():
+                    c = cov[ok, h][:, cols][:, :, cols]  # the arm's 3x3 marginal, (n, 3, 3)
+                    chol = _cholesky(c)
+                    ya, ma = y[ok, h][:, cols], mu[ok, h][:, cols]
+                    w = np.linalg.solve(chol, (ya - ma)[..., None])[..., 0]  # whitened error, (n, 3)
+                    es = _energy_scores(ya, ma, chol, draws)
+                    rows.append(_row(s, rate, f"arm{k}", "energy", es.mean(), ok.sum()))
+                    rows += _coverage_rows(s, rate, f"arm{k}", np.sum(w ** 2, axis=1), len(cols))
         if len(groups) > 1 and ade_all:
             n_ok = int(np.isfinite(np.linalg.norm(e[:, :s], axis=2)).all(axis=1).sum())
             rows.append(_row(s, rate, "arms", "ade", np.mean(ade_all), n_ok))
@@ -226,13 +368,82 @@ def trajectory_scores(truth, forecast: TrajectoryForecast, steps: Sequence[int] 
             if ok.any():
                 nll = 0.5 * (r * np.log(2 * np.pi) + logdet[ok, h] + maha[ok, h])
                 rows.append(_row(s, rate, "all", "nll", nll.mean(), ok.sum()))
-                rows.append(_row(s, rate, "all", "coverage95",
-                                 np.mean(maha[ok, h] <= chi2.ppf(0.95, r)), ok.sum()))
+                rows += _coverage_rows(s, rate, "all", maha[ok, h], r)
     return Scores(rows)
 
 
+class ReliabilityBins(NamedTuple):
+    """Per-bin sums of top-label confidence, each of shape (n_bins,).
+
+    Arrays of several folds (or steps) add up element-wise, e.g.
+    ``np.sum([b.count for b in bins], axis=0)``; a bin's accuracy is
+    ``correct / count`` and its mean confidence ``confidence / count``.
+
+    Attributes
+    ----------
+    count : ndarray of int, shape (n_bins,)
+        Labeled frames whose top-label confidence falls in the bin.
+    confidence : ndarray of float, shape (n_bins,)
+        Sum of those confidences.
+    correct : ndarray of int, shape (n_bins,)
+        How many of them have the top label right.
+    """
+
+    count: np.ndarray
+    confidence: np.ndarray
+    correct: np.ndarray
+
+
+def _labeled(y, probs):
+    """The labeled frames' true states and probabilities, checked: (n,), (n, K)."""
+    y = np.asarray(y)
+    probs = np.asarray(probs, dtype=np.float64)
+    if probs.ndim != 2 or y.shape != probs.shape[:1]:
+        raise ValueError(f"states of shape {y.shape} do not match probabilities of shape {probs.shape}")
+    K = probs.shape[1]
+    lab = y != UNLABELED
+    if (y[lab] >= K).any() or (y < UNLABELED).any():
+        raise ValueError(f"true states outside 0..{K - 1}")
+    return y[lab].astype(np.intp), probs[lab]
+
+
+def _bins(yt, p, n_bins):
+    conf = p.max(axis=1)
+    correct = p.argmax(axis=1) == yt
+    edges = np.linspace(0.0, 1.0, n_bins + 1)
+    # right-closed bins (b_i, b_i+1], the first [0, b_1]; a confidence a rounding error above 1 goes last
+    idx = np.searchsorted(edges[1:-1], conf, side="left")
+    return ReliabilityBins(np.bincount(idx, minlength=n_bins),
+                           np.bincount(idx, weights=conf, minlength=n_bins),
+                           np.bincount(idx, weights=correct, minlength=n_bins).astype(np.int64))
+
+
+def reliability_bins(y: np.ndarray, probs: np.ndarray, n_bins: int = ECE_BINS) -> ReliabilityBins:
+    """Reliability-diagram bins of the top-label confidence of labeled frames.
+
+    Parameters
+    ----------
+    y : ndarray of int, shape (N,)
+        True states, -1 = unlabeled (left out).
+    probs : ndarray, shape (N, K)
+    n_bins : int, default :data:`ECE_BINS`
+        Equal-width bins on [0, 1], right-closed (the first is [0, 1 / n_bins]).
+
+    Returns
+    -------
+    ReliabilityBins
+        ``count``, ``confidence`` (sum), ``correct``, each of shape (n_bins,);
+        ``count.sum()`` is the number of labeled frames. The ``ece`` of
+        :func:`classification_scores` is ``sum |correct - confidence| / sum count``.
+    """
+    if int(n_bins) != n_bins or n_bins < 1:
+        raise ValueError(f"n_bins must be a whole number >= 1, got {n_bins!r}")
+    yt, p = _labeled(y, probs)
+    return _bins(yt, p, int(n_bins))
+
+
 def classification_scores(y: np.ndarray, probs: np.ndarray) -> dict:
-    """Accuracy, macro-F1 and Brier score of one set of state predictions.
+    """Accuracy, macro-F1, Brier score, ECE and log loss of one set of state predictions.
 
     Parameters
     ----------
@@ -243,27 +454,27 @@ def classification_scores(y: np.ndarray, probs: np.ndarray) -> dict:
     Returns
     -------
     dict
-        ``accuracy``, ``macro_f1``, ``brier`` and ``n`` (labeled frames); NaN values
-        when nothing is labeled.
+        ``accuracy``, ``macro_f1``, ``brier``, ``ece`` (:data:`ECE_BINS` bins, see
+        :func:`reliability_bins`), ``log_loss`` (nats, p clipped at 1e-12) and ``n``
+        (labeled frames); NaN values when nothing is labeled.
     """
     from sklearn.metrics import f1_score
 
-    y = np.asarray(y)
-    probs = np.asarray(probs, dtype=np.float64)
-    K = probs.shape[1]
-    lab = y != UNLABELED
-    if (y[lab] >= K).any() or (y < UNLABELED).any():
-        raise ValueError(f"true states outside 0..{K - 1}")
-    n = int(lab.sum())
+    yt, p = _labeled(y, probs)
+    n = len(yt)
     if n == 0:
-        return {"accuracy": np.nan, "macro_f1": np.nan, "brier": np.nan, "n": 0}
-    yt, p = y[lab], probs[lab]
+        return {"accuracy": np.nan, "macro_f1": np.nan, "brier": np.nan, "ece": np.nan,
+                "log_loss": np.nan, "n": 0}
     pred = p.argmax(axis=1)
     onehot = np.zeros_like(p)
     onehot[np.arange(n), yt] = 1.0
     f1 = f1_score(yt, pred, labels=np.unique(yt), average="macro", zero_division=0)
+    b = _bins(yt, p, ECE_BINS)
+    # a forecast that gives the truth zero probability costs -log 1e-12 = 27.6 nats, not inf
+    log_loss = -np.mean(np.log(np.clip(p[np.arange(n), yt], 1e-12, None)))
     return {"accuracy": float(np.mean(pred == yt)), "macro_f1": float(f1),
-            "brier": float(np.mean(np.sum((p - onehot) ** 2, axis=1))), "n": n}
+            "brier": float(np.mean(np.sum((p - onehot) ** 2, axis=1))),
+            "ece": float(np.sum(np.abs(b.correct - b.confidence)) / n), "log_loss": float(log_loss), "n": n}
 
 
 def state_scores(truth, forecast: StateForecast, steps: Sequence[int] | None = None, *,
@@ -293,5 +504,6 @@ def state_scores(truth, forecast: StateForecast, steps: Sequence[int] | None = N
     for s in _steps(steps, H):
         sc = classification_scores(y_all[:, s - 1], p[:, s - 1])
         if sc["n"]:
-            rows += [_row(s, rate, "state", m, sc[m], sc["n"]) for m in ("accuracy", "macro_f1", "brier")]
+            rows += [_row(s, rate, "state", m, sc[m], sc["n"])
+                     for m in ("accuracy", "macro_f1", "brier", "ece", "log_loss")]
     return Scores(rows)

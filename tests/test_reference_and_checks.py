@@ -9,7 +9,8 @@ from dvbase.forecast import StateForecast, StatePredictor, TrajectoryForecast, T
 from dvbase.reference import HoldPredictor, PersistOraclePredictor, PriorPredictor
 
 
-@parametrize_with_checks([HoldPredictor(), PriorPredictor(alpha=0.5), PersistOraclePredictor()])
+@parametrize_with_checks([HoldPredictor(), HoldPredictor(spread="gaussian"), PriorPredictor(alpha=0.5),
+                          PersistOraclePredictor()])
 def test_reference_predictors_conform(check, small_synthetic):
     check(small_synthetic)
 

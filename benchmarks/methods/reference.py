@@ -1,4 +1,4 @@
-"""Reference methods: hold, prior, persist-oracle."""
+"""Reference methods: hold, hold-gauss, prior, persist-oracle."""
 
 from dvbase.reference import HoldPredictor, PersistOraclePredictor, PriorPredictor
 
@@ -6,6 +6,10 @@ from ..registry import MethodSpec, register
 
 register(MethodSpec(
     "hold", HoldPredictor, "last observed position, zero velocity (no covariance)"))
+register(MethodSpec(
+    "hold-gauss", HoldPredictor,
+    "last observed position with the training users' per-horizon Gaussian spread of the displacement",
+    presets={"quick": {"spread": "gaussian"}, "paper": {"spread": "gaussian"}}))
 register(MethodSpec(
     "prior", PriorPredictor, "training-set state frequencies at every step"))
 register(MethodSpec(
