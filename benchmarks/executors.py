@@ -29,7 +29,8 @@ class Executor:
 
     parallel = False
 
-    def map(self, jobs: list[Job], data: dict[str, FoldData], cache_dir, on_result: Callable) -> None:
+    def map(self, jobs: list[Job], data: dict[str, FoldData], cache_dir, on_result: Callable,
+            on_start: Callable | None = None) -> None:
         """Run every job and hand each result to ``on_result`` as it comes.
 
         Parameters
@@ -41,8 +42,13 @@ class Executor:
             The model cache.
         on_result : callable
             ``on_result(JobResult)``, called in the driver process.
+        on_start : callable, optional
+            ``on_start(Job)`` just before a job runs, for the progress report; only
+            executors that run one job at a time call it.
         """
         for job in jobs:
+            if on_start is not None:
+                on_start(job)
             on_result(run_job(job, data[job.fold], cache_dir))
 
     def close(self) -> None:
@@ -58,7 +64,7 @@ class JoblibExecutor(Executor):
     def __init__(self, n_jobs: int):
         self.n_jobs = int(n_jobs)
 
-    def map(self, jobs, data, cache_dir, on_result) -> None:
+    def map(self, jobs, data, cache_dir, on_result, on_start=None) -> None:
         from joblib import Parallel, delayed
 
         results: Iterable[JobResult] = Parallel(n_jobs=self.n_jobs, return_as="generator_unordered")(
@@ -95,7 +101,7 @@ class DaskExecutor(Executor):
         except (OSError, TimeoutError) as e:
             raise ConfigError(f"cannot reach the Dask scheduler at {self.address}: {e}") from None
 
-    def map(self, jobs, data, cache_dir, on_result) -> None:
+    def map(self, jobs, data, cache_dir, on_result, on_start=None) -> None:
         from distributed import as_completed
 
         scattered = {fold: self.client.scatter(d, hash=False) for fold, d in data.items()

@@ -45,7 +45,7 @@ from .figures import _colours, _legend_below, _save
 from .jobs import FoldData, Job, job_name, run_job
 from .results import atomic_write_text, clean_partial, safe_name
 from .stats import AXIS_MEAN, seed_values
-from .suite import _default_out, _load, _suite_params, louo_folds, resolve_methods
+from .suite import JobProgress, _default_out, _load, _suite_params, louo_folds, resolve_methods
 
 HORIZONS_S = (0.5, 1.0, 2.0)
 """Lead times scored (s); the steps follow from the dataset's rate."""
@@ -101,6 +101,7 @@ class StudyPlan:
     key : dict
         What a resumed study must agree on.
     progress : bool
+        The job report on stderr (:class:`benchmarks.suite.JobProgress`).
     """
 
     config: RunConfig
@@ -160,14 +161,15 @@ def _folds(config: RunConfig, trials: TrialSet) -> list:
 
 
 def _method_jobs(name: str, config: RunConfig, seeds: list, folds: list, orders: dict,
-                 n_max: int | None, dataset: str) -> list:
-    """The study jobs of one method: per seed (learned) or once, per fold, per n."""
+                 n_max: int | None, dataset: str, verbose: bool = False) -> list:
+    """The study jobs of one method: per seed (learned) or once, per fold, per n (``verbose``:
+    the predictors' own bars, where jobs run in this process)."""
     spec = registry.get(name)
     per = seeds if spec.per_seed else [None]
     out = []
     for seed in per:
         # built as the suite builds it: preset, overrides, random_state from the seed
-        params = _suite_params(spec, config, parallel=False, progress=False, seed=seed)
+        params = _suite_params(spec, config, parallel=int(config.jobs) > 1, progress=verbose, seed=seed)
         for fold in folds:
             job = Job(name, fold.test_user, spec.factory, params, "", dataset, config.t_obs,
                       tuple(config.horizons), seed=seed)
@@ -199,7 +201,7 @@ def _out_dir(config: RunConfig, key: dict) -> Path:
 
 
 def plan_study(config: RunConfig, max_users: int | None = None, trials: TrialSet | None = None,
-               progress: bool = True) -> StudyPlan:
+               progress: bool = True, verbose: bool = False) -> StudyPlan:
     """Check a study and decide its jobs; nothing is written.
 
     Parameters
@@ -214,7 +216,11 @@ def plan_study(config: RunConfig, max_users: int | None = None, trials: TrialSet
     trials : TrialSet, optional
         Use these trials instead of loading ``config.dataset``.
     progress : bool, default True
-        The progress bar over jobs.
+        The job report on stderr (a bar on a terminal, one line per finished job
+        otherwise; :class:`benchmarks.suite.JobProgress`); False: nothing.
+    verbose : bool, default False
+        With ``progress``, also each fit's own bars (per epoch, per video frame), when
+        jobs run in this process (``dvbench study users -v``).
 
     Raises
     ------
@@ -236,7 +242,8 @@ def plan_study(config: RunConfig, max_users: int | None = None, trials: TrialSet
     seeds = list(config.seeds if config.seeds is not None else DEFAULT_SEEDS)
     folds = _folds(config, trials)
     orders = {f.test_user: training_order(f, config.seed) for f in folds}
-    jobs = [j for m in methods for j in _method_jobs(m, config, seeds, folds, orders, max_users, trials.name)]
+    jobs = [j for m in methods for j in _method_jobs(m, config, seeds, folds, orders, max_users, trials.name,
+                                                     verbose=progress and verbose)]
     key = {"dataset_fingerprint": trials.fingerprint(), "preset": config.preset, "t_obs": config.t_obs,
            "rate_hz": float(config.rate_hz), "seed": config.seed, "steps": list(steps),
            "synthetic": config.synthetic, "method_params": config.method_params}
@@ -339,11 +346,14 @@ def _paired(sj, fold, steps) -> tuple:
     return sj, run_study_job(sj, fold, steps)
 
 
-def _run_jobs(pending: list, folds: dict, steps, n_jobs: int):
+def _run_jobs(pending: list, folds: dict, steps, n_jobs: int, on_start=None):
     """``(job, record)`` of every pending job: in this process, or in ``n_jobs`` joblib workers
-    (records in completion order, each written by the driver as it arrives)."""
+    (records in completion order, each written by the driver as it arrives). ``on_start(sj)``
+    is called before each job that runs in this process."""
     if n_jobs <= 1 or len(pending) <= 1:
         for sj in pending:
+            if on_start is not None:
+                on_start(sj)
             yield _paired(sj, folds[sj.job.fold], steps)
         return
     from joblib import Parallel, delayed
@@ -362,8 +372,6 @@ def execute_study(plan: StudyPlan) -> tuple:
     dict
         ``{job name: traceback}`` of the jobs that raised in this execution.
     """
-    from tqdm import tqdm
-
     out = plan.out
     out.mkdir(parents=True, exist_ok=True)
     clean_partial(out)
@@ -371,17 +379,17 @@ def execute_study(plan: StudyPlan) -> tuple:
     atomic_write_text(out / "study.json", _study_json(plan, "running", failed))
     folds = {f.test_user: f for f in plan.folds}
     pending = [sj for sj in plan.jobs if not _done(out, sj)]
-    bar = tqdm(total=len(plan.jobs), initial=len(plan.jobs) - len(pending), desc="jobs", unit="job",
-               disable=not plan.progress, dynamic_ncols=True)
+    progress = JobProgress(len(plan.jobs), len(plan.jobs) - len(pending), enabled=plan.progress)
     try:
-        for sj, rec in _run_jobs(pending, folds, plan.steps, int(plan.config.jobs)):
+        for sj, rec in _run_jobs(pending, folds, plan.steps, int(plan.config.jobs),
+                                 on_start=lambda sj: progress.start(sj.name)):
             atomic_write_text(job_file(out, sj), json.dumps(rec, indent=1, default=str) + "\n")
             if rec.get("error") is not None:
                 failed[sj.name] = rec["error"]
-            bar.set_postfix_str(f"{sj.name} {'FAILED' if sj.name in failed else 'ok'}", refresh=False)
-            bar.update(1)
+            progress.finish(sj.name, rec.get("error") is None, (rec.get("info") or {}).get("total_s"),
+                            rec.get("error"))
     finally:
-        bar.close()
+        progress.close()
     write_outputs(plan, collect_rows(plan))
     atomic_write_text(out / "study.json", _study_json(plan, "failed" if failed else "complete", failed))
     return out, failed

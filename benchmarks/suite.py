@@ -127,6 +127,7 @@ class RunPlan:
     resume_key : dict
         What a resumed run must agree on.
     progress : bool
+        The job report on stderr (:class:`JobProgress`).
     """
 
     config: RunConfig
@@ -187,8 +188,8 @@ def _suite_params(spec, config: RunConfig, parallel: bool, progress: bool, seed:
 
     Where the predictor has them and ``method_params`` does not set them, the run
     sets ``random_state`` (``seed`` for a job of one of ``--seeds``, else the run's
-    seed), ``device`` and ``progress`` / ``verbose`` (off with ``-q`` and in workers)
-    over the preset's values, and ``t_obs`` and ``horizon`` (the run's window and
+    seed), ``device`` and ``progress`` / ``verbose`` (the bars inside a job: ``progress``
+    here, off in workers) over the preset's values, and ``t_obs`` and ``horizon`` (the run's window and
     longest horizon) unless the preset sets them. A wrapper's ``estimator`` is its
     wrapped method made in the same way (with that method's ``method_params``).
     """
@@ -263,7 +264,8 @@ def louo_folds(config: RunConfig, trials: TrialSet, validation: bool) -> list:
     return folds
 
 
-def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool = True) -> RunPlan:
+def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool = True,
+             verbose: bool = True) -> RunPlan:
     """Check a run and decide its jobs; nothing is written.
 
     Parameters
@@ -272,7 +274,13 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
     trials : TrialSet, optional
         Use these trials instead of loading ``config.dataset`` (scripts, emulations).
     progress : bool, default True
-        Progress bars (the job bar and each training run's own, when jobs run here).
+        The job report on stderr (:class:`JobProgress`: a bar on a terminal, one line
+        per finished job otherwise); False: nothing (``-q``).
+    verbose : bool, default True
+        With ``progress``, also each job's own bars (per epoch, per video frame), when
+        jobs run in this process. ``dvbench run`` sets it with ``-v`` or when stderr is
+        a terminal. It reaches the predictors' ``progress`` / ``verbose``, which no
+        cache key holds.
 
     Raises
     ------
@@ -297,7 +305,7 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
         spec = registry.get(name)
         # a learned method runs once per seed of --seeds, the others once (seed None)
         seeds = list(config.seeds) if config.seeds is not None and spec.per_seed else [None]
-        params_of = {s: _suite_params(spec, config, parallel, progress, seed=s) for s in seeds}
+        params_of = {s: _suite_params(spec, config, parallel, progress and verbose, seed=s) for s in seeds}
         keyed_of = {s: {k: v for k, v in p.items() if k not in IGNORED_PARAMS} for s, p in params_of.items()}
         params, keyed = params_of[seeds[0]], keyed_of[seeds[0]]  # what the manifest shows
         code = code_fingerprint(spec.factory)
@@ -351,6 +359,126 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
                                   "resume with the same options, or choose another --out")
     cache_dir = Path(config.cache_dir) if config.cache_dir else out / "cache"
     return RunPlan(config, trials, methods, folds, jobs, out, cache_dir, info, resume_key, progress)
+
+
+# --------------------------------------------------------------------------- progress
+def stderr_is_terminal() -> bool:
+    """Whether ``sys.stderr`` is a terminal now (not a file, a pipe or a captured stream)."""
+    return _is_terminal(sys.stderr)
+
+
+def _is_terminal(stream) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError, OSError):  # no such stream, or a closed one
+        return False
+
+
+def format_duration(seconds: float) -> str:
+    """A duration as a log line shows it: ``"40 s"``, ``"14 min"``, ``"2 h 05 min"``."""
+    s = max(0.0, float(seconds))
+    if s < 59.5:
+        return f"{s:.0f} s"
+    minutes = int(round(s / 60))
+    if minutes < 60:
+        return f"{minutes} min"
+    return f"{minutes // 60} h {minutes % 60:02d} min"
+
+
+class JobProgress:
+    """The report of a run's jobs: one tqdm bar on a terminal, one plain line per job otherwise.
+
+    On a terminal the bar shows the job running (when jobs run in this process) or
+    just finished, and tqdm's ETA. Elsewhere (``dvbench run > log 2>&1``, a pipe, a
+    captured stream) there is no bar, whose carriage-return updates would fill the
+    log: each finished job writes one line and flushes it at once::
+
+        [12/64] gru/B/seed0 ok 21.3 s (ETA 14 min)
+        [13/64] kf-cv/C FAILED 0.4 s (ETA 13 min): RuntimeError: ...
+
+    The ETA is the wall time per job finished so far in this execution, times the
+    jobs left; the last line says how long the execution took instead.
+
+    Parameters
+    ----------
+    total : int
+        Jobs of the run (or study).
+    done : int, default 0
+        Of them, finished before this execution (a resumed run).
+    enabled : bool, default True
+        False: nothing at all (``-q``).
+    stream : file, optional
+        Where to write; default ``sys.stderr`` as it is when the report starts.
+    terminal : bool, optional
+        A bar (True) or lines (False); default: whether ``stream`` is a terminal.
+    """
+
+    def __init__(self, total: int, done: int = 0, enabled: bool = True, stream=None,
+                 terminal: bool | None = None):
+        self.stream = sys.stderr if stream is None else stream
+        self.total, self.n, self.enabled = int(total), int(done), bool(enabled)
+        self.terminal = _is_terminal(self.stream) if terminal is None else bool(terminal)
+        self._t0, self._finished = time.perf_counter(), 0
+        self.bar = None
+        if self.enabled and self.terminal:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=self.total, initial=self.n, desc="jobs", unit="job", file=self.stream,
+                            dynamic_ncols=True)
+
+    def start(self, name: str) -> None:
+        """Job ``name`` starts (called where jobs run one at a time, in this process)."""
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"{name} running")
+
+    def finish(self, name: str, ok: bool, seconds: float | None = None, error: str | None = None) -> None:
+        """Count a finished job: advance the bar, or write and flush its line.
+
+        Parameters
+        ----------
+        name : str
+            The job's name (``method/fold``, ``method/fold/seedK``).
+        ok : bool
+            False: the job failed.
+        seconds : float, optional
+            How long it ran.
+        error : str, optional
+            Its traceback, when it failed (the line shows the last line of it).
+        """
+        self.n += 1
+        self._finished += 1
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"{name} {'ok' if ok else 'FAILED'}", refresh=False)
+            self.bar.update(1)
+        elif self.enabled:
+            self.stream.write(self.line(name, ok, seconds, error) + "\n")
+            self.stream.flush()
+
+    def line(self, name: str, ok: bool, seconds: float | None = None, error: str | None = None) -> str:
+        """The log line of a job that just finished, the ``n``-th of ``total``.
+
+        Parameters
+        ----------
+        name, ok, seconds, error
+            As for :meth:`finish`.
+        """
+        elapsed = time.perf_counter() - self._t0
+        left = max(self.total - self.n, 0)
+        when = (f"ETA {format_duration(elapsed / max(self._finished, 1) * left)}" if left
+                else f"done in {format_duration(elapsed)}")
+        took = f" {seconds:.1f} s" if seconds is not None else ""
+        text = f"[{self.n}/{self.total}] {name} {'ok' if ok else 'FAILED'}{took} ({when})"
+        last = [ln.strip() for ln in (error or "").splitlines() if ln.strip()]
+        if not ok and last:
+            why = last[-1]
+            text += ": " + (why if len(why) <= 160 else why[:157] + "...")
+        return text
+
+    def close(self) -> None:
+        """End the bar (lines need nothing)."""
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
 
 
 # --------------------------------------------------------------------------- running
@@ -415,8 +543,6 @@ def execute(plan: RunPlan) -> Path:
         The results folder; ``manifest.json["failed"]`` names the jobs that raised,
         with their tracebacks.
     """
-    from tqdm import tqdm
-
     t0 = time.time()
     source = _source_state()  # the code this process imported, not what the tree holds when it ends
     cfg, out = plan.config, plan.out
@@ -437,8 +563,7 @@ def execute(plan: RunPlan) -> Path:
         atomic_write_text(out / "manifest.json",
                           json.dumps(_manifest(plan, "running", t0, failed, executor_name, source), indent=2,
                                      default=str) + "\n")
-        bar = tqdm(total=len(plan.jobs), initial=len(plan.jobs) - len(pending), desc="jobs", unit="job",
-                   disable=not plan.progress, dynamic_ncols=True)
+        progress = JobProgress(len(plan.jobs), len(plan.jobs) - len(pending), enabled=plan.progress)
 
         def on_result(res: JobResult):
             paths = job_paths(out, res.method, res.fold, res.seed)
@@ -455,14 +580,13 @@ def execute(plan: RunPlan) -> Path:
             else:
                 failed[res.name] = res.error
                 log.error("job %s failed:\n%s", res.name, res.error)
-            bar.set_postfix_str(f"{res.name} {'ok' if res.ok else 'FAILED'}", refresh=False)
-            bar.update(1)
+            progress.finish(res.name, res.ok, res.info.get("total_s"), res.error)
 
         try:
             executor.map(pending, {f.test_user: FoldData(f.train, f.valid, f.test) for f in plan.folds},
-                         str(plan.cache_dir), on_result)
+                         str(plan.cache_dir), on_result, on_start=lambda job: progress.start(job.name))
         finally:
-            bar.close()
+            progress.close()
             executor.close()
 
         rows = collect_rows(out, plan.jobs)
@@ -480,7 +604,7 @@ def execute(plan: RunPlan) -> Path:
     return out
 
 
-def run(config: RunConfig, progress: bool = True, trials: TrialSet | None = None) -> Path:
+def run(config: RunConfig, progress: bool = True, trials: TrialSet | None = None, verbose: bool = True) -> Path:
     """Run the suite and return the results folder (see :func:`plan_run` and :func:`execute`).
 
     Parameters
@@ -488,8 +612,10 @@ def run(config: RunConfig, progress: bool = True, trials: TrialSet | None = None
     config : RunConfig
         E.g. from :func:`benchmarks.config.resolve_config`.
     progress : bool, default True
-        Progress bars.
+        The job report on stderr (see :func:`plan_run`).
     trials : TrialSet, optional
         Data already loaded (instead of ``config.dataset``).
+    verbose : bool, default True
+        Also the bars inside each job (see :func:`plan_run`).
     """
-    return execute(plan_run(config, trials=trials, progress=progress))
+    return execute(plan_run(config, trials=trials, progress=progress, verbose=verbose))

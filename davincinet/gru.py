@@ -129,6 +129,8 @@ class GRUPredictor(JointPredictor):
         Horizon (s) whose validation MAE selects the epoch.
     random_state : int, default 0
     progress : bool, default False
+        Each epoch's losses on stderr (a tqdm bar on a terminal, one line per epoch
+        otherwise; :func:`~davincinet.training.fit_module`).
     """
 
     seeded = True  # initialisation, batch order and dropout come from random_state

@@ -19,6 +19,7 @@ frames are left out of the cross-entropy.
 from __future__ import annotations
 
 import copy
+import sys
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
@@ -176,7 +177,9 @@ def fit_module(module: torch.nn.Module, *, batches: Callable[[np.random.Generato
     seed : int
         Seeds the batch order.
     progress : bool
-        A tqdm bar over epochs with the losses.
+        Report each epoch's losses on stderr: a tqdm bar on a terminal; elsewhere (a
+        log file, a pipe) one plain line per epoch, flushed at once, with no
+        carriage-return updates.
     desc : str
         Label of the bar and of the error raised on a non-finite loss.
 
@@ -198,7 +201,8 @@ def fit_module(module: torch.nn.Module, *, batches: Callable[[np.random.Generato
     opt = torch.optim.Adam(params, lr=lr, weight_decay=weight_decay)
     hist = FitHistory()
     best, best_state, bad = np.inf, None, 0
-    bar = tqdm(range(int(epochs)), desc=desc, unit="epoch", disable=not progress, dynamic_ncols=True,
+    lines = bool(progress) and not _stderr_is_terminal()  # a log gets lines, not bar updates
+    bar = tqdm(range(int(epochs)), desc=desc, unit="epoch", disable=not progress or lines, dynamic_ncols=True,
                leave=False)
     for epoch in bar:
         module.train()
@@ -231,14 +235,31 @@ def fit_module(module: torch.nn.Module, *, batches: Callable[[np.random.Generato
         else:
             hist.best_epoch = epoch + 1
         bar.set_postfix(post)
+        if lines:
+            _line(f"{desc} epoch {epoch + 1}/{int(epochs)}: " + ", ".join(f"{k} {v}" for k, v in post.items()))
         if valid_fn is not None and bad >= patience:
             hist.stopped_early = True
+            if lines:
+                _line(f"{desc} stopped early after epoch {epoch + 1}; best epoch {hist.best_epoch}")
             break
     bar.close()
     if best_state is not None:
         module.load_state_dict(best_state)
     module.eval()
     return hist
+
+
+def _stderr_is_terminal() -> bool:
+    try:
+        return bool(sys.stderr.isatty())
+    except (AttributeError, ValueError, OSError):  # no stderr, or a closed one
+        return False
+
+
+def _line(text: str) -> None:
+    """One progress line on stderr, flushed at once."""
+    sys.stderr.write(text + "\n")
+    sys.stderr.flush()
 
 
 def shuffled_batches(n: int, batch_size: int, rng: np.random.Generator):

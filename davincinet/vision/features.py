@@ -11,6 +11,9 @@ and a cache hit opens no video.
 
 from __future__ import annotations
 
+import sys
+import time
+
 import numpy as np
 
 from dvbase.data import TrialSet
@@ -69,10 +72,56 @@ def _check_trials(trials, what: str) -> TrialSet:
     return trials
 
 
-def _progress(total: int, desc: str, enabled: bool):
+def _progress(total: int, desc: str, enabled: bool, unit: str = "frame"):
+    """A progress report with tqdm's ``update`` / ``close``: a tqdm bar when stderr is a terminal,
+    else (a log file, a pipe) :class:`_ProgressLines`, which writes no carriage returns."""
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="frame", disable=not enabled or total == 0, dynamic_ncols=True)
+    if enabled and total and not _stderr_is_terminal():
+        return _ProgressLines(total, desc, unit)
+    return tqdm(total=total, desc=desc, unit=unit, disable=not enabled or total == 0, dynamic_ncols=True)
+
+
+def _progress_iter(items: list, desc: str, enabled: bool, unit: str):
+    """``items``, one :func:`_progress` step after each."""
+    with _progress(len(items), desc, enabled, unit) as bar:
+        for item in items:
+            yield item
+            bar.update(1)
+
+
+def _stderr_is_terminal() -> bool:
+    try:
+        return bool(sys.stderr.isatty())
+    except (AttributeError, ValueError, OSError):  # no stderr, or a closed one
+        return False
+
+
+class _ProgressLines:
+    """Progress for a log: one line on stderr, flushed, at each tenth of ``total`` done (at most 10)."""
+
+    def __init__(self, total: int, desc: str, unit: str):
+        self.total, self.desc, self.unit = int(total), desc, unit
+        self.n, self._tenths, self._t0 = 0, 0, time.perf_counter()
+
+    def update(self, k: int = 1) -> None:
+        self.n += int(k)
+        tenths = min(10, 10 * self.n // self.total)
+        if tenths > self._tenths:
+            self._tenths = tenths
+            took = time.perf_counter() - self._t0
+            eta = f", ETA {took / self.n * (self.total - self.n):.0f} s" if self.n < self.total else ""
+            sys.stderr.write(f"{self.desc}: {self.n}/{self.total} {self.unit}s, {took:.1f} s{eta}\n")
+            sys.stderr.flush()
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 def _fill(trials: TrialSet, stores: list[FrameStore], compute, batch_size: int, desc: str,
@@ -117,7 +166,8 @@ def frame_features(trials: TrialSet, backbone: str, *, image_size: int | None = 
     batch_size : int, default 32
     device : str, default "cpu"
     progress : bool, default True
-        A tqdm bar over the frames still to extract.
+        A tqdm bar over the frames still to extract (one line per tenth of them when
+        stderr is no terminal).
     weights : str or Path, optional
         State dict for the backbone (required for ``vgg16``; see :func:`build_backbone`).
 
@@ -190,6 +240,7 @@ def frame_stack(trials: TrialSet, *, image_size: int = 64, cache_dir=None, progr
         Side S (the whole frame, ``cv2.INTER_AREA``).
     cache_dir : str or Path, optional
     progress : bool, default True
+        As for :func:`frame_features`.
     batch_size : int, default 64
         Frames written to the cache at a time.
 

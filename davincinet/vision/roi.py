@@ -7,7 +7,7 @@ import numpy as np
 from dvbase.data import TrialSet
 
 from .cache import array_sha256, load_or_build, resolve_cache_dir
-from .features import _check_trials
+from .features import _check_trials, _progress_iter
 from .tracker import TRACKER_VERSION, InstrumentTracker
 
 
@@ -66,7 +66,7 @@ def roi_crops(trials: TrialSet, *, size: int = 32, tracker: InstrumentTracker | 
     cache_dir : str or Path, optional
         Default ``$DVBENCH_CACHE`` or ``~/.cache/dvbench``.
     progress : bool, default True
-        A tqdm bar over the trials still to track.
+        A tqdm bar over the trials (one line per tenth of them when stderr is no terminal).
 
     Returns
     -------
@@ -82,8 +82,6 @@ def roi_crops(trials: TrialSet, *, size: int = 32, tracker: InstrumentTracker | 
     the targets when seeded, ``size`` and ``crop_fraction``; it is written when its trial
     is done, so an interrupted run resumes at the first trial not done.
     """
-    from tqdm import tqdm
-
     size = int(size)
     if size < 4:
         raise ValueError(f"roi_crops: size must be >= 4, got {size}")
@@ -103,7 +101,7 @@ def roi_crops(trials: TrialSet, *, size: int = 32, tracker: InstrumentTracker | 
         cams = array_sha256(*[c.P_ for c in tracker.cameras_])
     key = f"roi@{size}"
     out = {}
-    for trial in tqdm(list(trials), desc=f"RoI crops {key}", unit="trial", disable=not progress):
+    for trial in _progress_iter(list(trials), f"RoI crops {key}", progress, "trial"):
         parts = {"video": trial.video.fingerprint(), "frames": array_sha256(trial.frame_index),
                  "tracker": repr(sorted(tracker.get_params().items())), "tracker_version": TRACKER_VERSION,
                  "cameras": cams,
