@@ -11,8 +11,9 @@ file and the field, and never reaches a report.
 
 :func:`quoted_rows` gives them in the shape of ``metrics.csv`` rows: method
 ``daVinciNet (paper, H_kin)`` and so on (:func:`method_name`), fold ``"quoted"``,
-horizon step 10 (1 s at 10 Hz), MAE and RMSE in mm, MAPE in %, accuracy as a fraction
-like the suite's, and ``n`` = 0 (the paper gives no count). The report
+horizon step 10 (1 s at 10 Hz), MAE and RMSE in mm, MAPE in % (metric ``mape``, the
+paper's mean ``|e / y|``: compared with the suite's ``mape``, never its ``mape_range``),
+accuracy as a fraction like the suite's, and ``n`` = 0 (the paper gives no count). The report
 (:mod:`benchmarks.report`) shows them beside a run whose protocol is the paper's
 (:func:`protocol_mismatch`): JIGSAWS Suturing at 10 Hz, T_obs = 20 and a scored 1 s
 step. They are never summarised: no mean over folds, no CI, no test, never bold.

@@ -4,16 +4,30 @@ Reads ``metrics.csv``, ``manifest.json`` and ``samples/`` of a results folder an
 writes
 
 - ``tables/table2.{md,tex,csv}``: trajectory RMSE, MAE and MAPE per axis and d at
-  1 s, one block per method (the paper's Table II);
+  1 s, one block per method (the paper's Table II). Its MAPE row is ``mape_range``,
+  "MAPE (% of range)" (100 × MAE over the range of the true values, see
+  :mod:`dvbase.metrics`); the paper's ``mape`` (mean ``|e / y|``), "MAPE (|e/y|,
+  paper)", only beside the quoted rows (:func:`table2_rows`). A run written before
+  ``mape_range`` existed has its ``mape`` as "MAPE (%)", as then;
+- ``tables/table2b.{md,tex,csv}``: where a method has a spread, its proper scores at
+  that horizon (:func:`table2b`: CRPS, interval score IS95, energy score ES and the
+  arms' 3-D 95 % coverage); only in a run whose metrics hold them;
 - ``tables/table3.{md,tex,csv}``: state accuracy (0.5, 1, 2 s), macro-F1 and Brier
   at 1 s per method (Table III), and current-frame recognition of the estimators;
-- ``tables/per_horizon.csv``: every cell at every horizon;
+- ``tables/per_horizon.csv``: every cell at every horizon, every metric of the run
+  (with the derived means of :func:`derived_rows`);
 - ``figures/``: see :mod:`benchmarks.figures`;
-- ``summary.md``: what ran, the headline tables, the figures.
+- ``summary.md``: what ran, the headline tables (MAE, RMSE, probabilistic scores,
+  states), the figures and a glossary of every column.
 
 Every cell is the mean over folds with the std and a bootstrap 95 % CI over users;
-the best non-oracle method of each column is bold and ``*`` marks a Wilcoxon
-signed-rank p < 0.05 against it (:mod:`benchmarks.stats`). In a run with
+the best non-oracle method of each column is bold, and ``▲`` / ``▼`` mark a cell
+significantly better / worse than it: a two-sided Wilcoxon signed-rank p < 0.05,
+paired over folds (:mod:`benchmarks.stats`), in the direction the users' paired
+differences lean (:func:`mark_cells`). Oracles read the true labels: never bold, never marked. A
+trajectory method whose per-fold MAE is ``hold``'s at every step (its tuning chose
+the hold limit, :func:`hold_limited`) gets a note under Table II. Every ``.tex``
+table opens with a comment giving the preamble that compiles it. In a run with
 ``--seeds`` a method trained once per seed is labelled ``method (k seeds)``: its cell
 is the mean over seeds of the fold-averaged value ± its std over seeds, and the CI
 and the test use its per-fold means over seeds; the CSV tables gain ``n_seeds`` and
@@ -37,19 +51,55 @@ import io
 import json
 import math
 import re
+from collections import defaultdict
 from pathlib import Path
+
+import numpy as np
+from scipy.stats import rankdata
 
 from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 
 from . import paper
 from .figures import write_figures
 from .results import atomic_write_text, read_metrics
-from .stats import AXIS_MEAN, better, summarize
+from .stats import AXIS_MEAN, better, fold_values, summarize, wilcoxon_p
 
 TABLE2_METRICS = (("rmse", "RMSE (mm)"), ("mae", "MAE (mm)"), ("mape", "MAPE (%)"))
+"""Table II's ``(metric, label)`` rows in a run without ``mape_range`` rows (written before it existed)."""
+MAPE_RANGE_LABEL = "MAPE (% of range)"
+"""Table II's label of ``mape_range``."""
+MAPE_PAPER_LABEL = "MAPE (|e/y|, paper)"
+"""Table II's and the paper comparison's label of ``mape`` (the paper's definition) in a run with ``mape_range``."""
+MAPE_RANGE_NOTE = ("MAPE (% of range): 100 × MAE / the range of that variable's true values (the span between their "
+                   "1st and 99th percentiles, so a stray sample does not set it) over the held-out user's windows at "
+                   "that horizon, a fixed scale that does not depend on where the camera frame's origin is.")
+"""What Table II's legend says of ``mape_range``, in a run that has it."""
+MAPE_PAPER_NOTE = ("MAPE (|e/y|, paper): the mean of |error / true value| in %, the paper's definition, given beside "
+                   "its quoted rows; it depends on where the camera frame's origin is (a coordinate whose positions "
+                   "pass near 0 blows up, one far from 0 shrinks).")
+"""What Table II's legend says of ``mape`` when it quotes the paper, in a run with ``mape_range``."""
 TABLE3_COLUMNS = ((0.5, "accuracy"), (1.0, "accuracy"), (2.0, "accuracy"), (1.0, "macro_f1"), (1.0, "brier"))
 _LABELS = {"accuracy": "accuracy", "macro_f1": "macro-F1", "brier": "Brier"}
 P_THRESHOLD = 0.05
+BETTER_MARK, WORSE_MARK = "▲", "▼"
+"""``▲`` / ``▼``: significantly better / worse than the best non-oracle method of the column."""
+ARMS_MEAN = "arms"
+"""The derived variable of a per-arm score: the mean over arm1, arm2 (:func:`derived_rows`)."""
+AXIS_SCORES = ("crps", "interval95")
+"""Per-coordinate proper scores, averaged over x1..z2 into ``xyz`` by :func:`derived_rows`."""
+ARM_SCORES = ("energy", "coverage95")
+"""Per-arm scores (variables arm1, arm2), averaged into ``arms`` by :func:`derived_rows`."""
+PROPER_SCORES = frozenset({"crps", "interval95", "energy"})
+"""Proper scores, lower is better: ranked by :func:`rank_proper_scores` where :mod:`benchmarks.stats` does not."""
+RANKED_HERE = PROPER_SCORES | {"mape_range"}
+"""The lower-is-better metrics that :func:`rank_proper_scores` ranks: the proper scores and ``mape_range``."""
+TABLE2B_COLUMNS = (("crps", AXIS_MEAN, "CRPS (mm)"), ("interval95", AXIS_MEAN, "IS95 (mm)"),
+                   ("energy", ARMS_MEAN, "ES (mm)"), ("coverage95", ARMS_MEAN, "3-D coverage95 (%)"))
+"""Table IIb's ``(metric, variable, label)`` columns; a column shows when a method of the run has its rows."""
+NO_SPREAD = "no spread"
+"""Table IIb's cell of a method with a point forecast only."""
+HOLD_TOLERANCE = 1e-9
+"""How close (mm) a method's per-fold MAE must be to ``hold``'s to count as tuned to hold."""
 
 
 class ReportError(ValueError):
@@ -139,16 +189,72 @@ def trajectory_columns(manifest: dict, cells: list[dict]) -> list[str]:
 def _number(value: float, metric: str) -> str:
     if value is None or not math.isfinite(value):
         return "–"
-    if metric in ("accuracy", "macro_f1", "coverage95"):
+    if metric in ("accuracy", "macro_f1") or metric.startswith("coverage"):
         return f"{100 * value:.1f}"
-    if metric in ("brier", "nll"):
+    if metric in ("brier", "nll", "ece", "log_loss"):
         return f"{value:.3f}"
     return f"{value:.2f}"
 
 
+def mark_cells(cells: list[dict]) -> list[dict]:
+    """Set each cell's ``mark``: ``▲`` / ``▼`` when significantly better / worse than its column's best.
+
+    A cell is marked when its Wilcoxon p against the best non-oracle method of
+    its column (``p_vs_best`` of :func:`benchmarks.stats.summarize`) is below
+    :data:`P_THRESHOLD`. The direction is the test's, in the metric's sense
+    (:func:`benchmarks.stats.better`): the sign of the signed-rank sum of its
+    per-fold differences from the best (``folds``, as :func:`summarize_run`
+    gives them), or of the difference of the means for cells without per-fold
+    values. The two agree unless a few users' large differences outweigh the
+    others' in the mean: then the mark follows the users. The best cell, an
+    oracle's cell (it reads the true labels: not a competitor) and a cell of a
+    column without a direction (coverage) get ``""``.
+
+    Parameters
+    ----------
+    cells : list of dict
+        Per-cell summaries; changed in place.
+
+    Returns
+    -------
+    list of dict
+        ``cells``.
+    """
+    best = {(c["task"], c["horizon_step"], c["variable"], c["metric"]): c for c in cells if c["best"]}
+    for c in cells:
+        c["mark"] = ""
+        p, ref = c["p_vs_best"], best.get((c["task"], c["horizon_step"], c["variable"], c["metric"]))
+        if c["best"] or c.get("oracle") or ref is None or not (math.isfinite(p) and p < P_THRESHOLD):
+            continue
+        sign = {"lower": 1.0, "higher": -1.0}.get(c.get("better") or better(c["metric"]) or "", 0.0)
+        if c.get("folds") and ref.get("folds"):
+            diff = sign * signed_rank_sum(c["folds"], ref["folds"])
+        else:
+            diff = sign * (c["mean"] - ref["mean"])
+        c["mark"] = WORSE_MARK if diff > 0 else BETTER_MARK if diff < 0 else ""
+    return cells
+
+
+def signed_rank_sum(a: dict, b: dict) -> float:
+    """The Wilcoxon signed-rank sum of ``a - b`` paired by fold: positive when ``a`` is mostly the larger.
+
+    Zero differences are left out (as :func:`benchmarks.stats.wilcoxon_p`'s test
+    does), ties get their mean rank.
+
+    Parameters
+    ----------
+    a, b : dict of str to float
+        Fold -> value.
+    """
+    d = np.array([a[f] - b[f] for f in sorted(set(a) & set(b))], dtype=np.float64)
+    d = d[d != 0]
+    return float(np.sum(np.sign(d) * rankdata(np.abs(d)))) if d.size else 0.0
+
+
 def _mark(c: dict) -> str:
-    p = c["p_vs_best"]
-    return "*" if (not c["best"]) and math.isfinite(p) and p < P_THRESHOLD else ""
+    if "mark" not in c:
+        raise ValueError("a cell without its mark: call mark_cells on the cells first")
+    return c["mark"]
 
 
 def _spread(c: dict) -> float:
@@ -157,10 +263,10 @@ def _spread(c: dict) -> float:
 
 
 def md_cell(c: dict | None) -> str:
-    """A table cell in Markdown: ``mean* ± std [low, high]``, bold for the best ("–" for none).
+    """A table cell in Markdown: ``mean▼ ± std [low, high]``, bold for the best ("–" for none).
 
-    The std is over folds, or over seeds for a method run once per seed (``n_seeds``
-    of 2 or more).
+    The mark is the cell's ``mark`` (:func:`mark_cells`). The std is over folds, or
+    over seeds for a method run once per seed (``n_seeds`` of 2 or more).
     """
     if c is None:
         return "–"
@@ -172,19 +278,24 @@ def md_cell(c: dict | None) -> str:
     return f"{mean} ± {std}{ci}"
 
 
+_TEX_MARKS = {BETTER_MARK: "$^{\\blacktriangle}$", WORSE_MARK: "$^{\\blacktriangledown}$", "": ""}
+
+
 def tex_escape(text: str) -> str:
-    """``text`` with LaTeX's special characters, ±, < and > escaped."""
+    """``text`` with LaTeX's special characters, ±, ×, <, >, |, ▲ and ▼ escaped (the marks need amssymb)."""
     text = re.sub(r"([_%&#$])", r"\\\1", str(text))
-    return text.replace("±", "$\\pm$").replace("<", "$<$").replace(">", "$>$")
+    text = text.replace("±", "$\\pm$").replace("<", "$<$").replace(">", "$>$").replace("×", "$\\times$")
+    text = text.replace("|", "\\textbar{}")
+    return text.replace(BETTER_MARK, "$\\blacktriangle$").replace(WORSE_MARK, "$\\blacktriangledown$")
 
 
 def tex_cell(c: dict | None) -> str:
-    """A table cell in LaTeX, like :func:`md_cell` ("--" for none)."""
+    """A table cell in LaTeX, like :func:`md_cell` ("--" for none; the marks need amssymb)."""
     if c is None:
         return "--"
     m = c["metric"]
     mean = _number(c["mean"], m)
-    mean = f"\\textbf{{{mean}}}" if c["best"] else mean + ("$^{*}$" if _mark(c) else "")
+    mean = f"\\textbf{{{mean}}}" if c["best"] else mean + _TEX_MARKS[_mark(c)]
     std = _number(_spread(c), m).replace("–", "--")
     if math.isfinite(c["ci_low"]):
         ci = f"{_number(c['ci_low'], m)}, {_number(c['ci_high'], m)}"
@@ -256,18 +367,60 @@ def quoted_values(quoted: list[dict], task: str, seconds: float) -> dict:
     return out
 
 
-def quoted_number(value: float | None, metric: str) -> str:
-    """A quoted cell as the paper printed it: two decimals, accuracy in % ("–" for none).
+def printed_decimals(value: float, metric: str) -> int:
+    """The decimals of a quoted value as the paper's reference file holds it (accuracy in %).
+
+    The file keeps the printed digits less any trailing zeros (84.3, 3.8): the
+    shortest text of the value, rounded to 8 decimals against float noise.
+
+    Parameters
+    ----------
+    value : float
+        The quoted row's value (accuracy as a fraction).
+    metric : str
+    """
+    x = round(100 * value if metric == "accuracy" else value, 8)
+    text = repr(float(x))
+    return 2 if "e" in text else len(text.partition(".")[2].rstrip("0"))
+
+
+def row_decimals(values, metric: str) -> int:
+    """The precision of a quoted row: the most decimals of any of its values (:func:`printed_decimals`).
+
+    The paper prints a row of its Table II at one precision (two decimals; the
+    reference file drops the trailing zero of 3.80) and its Table III's
+    accuracies each as it comes (84.3, 64.11).
+
+    Parameters
+    ----------
+    values : iterable of float or None
+    metric : str
+    """
+    got = [printed_decimals(v, metric) for v in values if v is not None]
+    return max(got) if got else 2
+
+
+def quoted_number(value: float | None, metric: str, decimals: int | None = None) -> str:
+    """A quoted cell as the paper printed it, accuracy in % ("–" for none).
 
     Parameters
     ----------
     value : float or None
         The quoted row's value (accuracy as a fraction).
     metric : str
+    decimals : int, optional
+        The row's precision (:func:`row_decimals`); by default the value's own
+        (:func:`printed_decimals`): 84.3 prints as 84.3, 64.11 as 64.11.
     """
     if value is None:
         return "–"
-    return f"{100 * value:.2f}" if metric == "accuracy" else f"{value:.2f}"
+    d = printed_decimals(value, metric) if decimals is None else decimals
+    return f"{100 * value:.{d}f}" if metric == "accuracy" else f"{value:.{d}f}"
+
+
+def _row_precision(values: dict, metric: str) -> int:
+    """:func:`row_decimals` of one quoted method's ``metric`` (``values``: ``{(variable, metric): value}``)."""
+    return row_decimals([x for (_, mm), x in values.items() if mm == metric], metric)
 
 
 def _quoted_legend(what: str) -> str:
@@ -307,9 +460,8 @@ def _table_csv(records: list[dict], quoted: list[dict], manifest: dict) -> str:
 # --------------------------------------------------------------------------- tables
 def _legend(manifest: dict) -> str:
     n = len(manifest.get("folds", []))
-    text = (f"Each cell: mean ± std over {n} LOUO folds [bootstrap 95 % CI over users]. Bold: the best "
-            f"non-oracle method of the column; * : Wilcoxon signed-rank p < {P_THRESHOLD} against it, "
-            "paired over folds.")
+    text = (f"Each cell: mean ± std over {_count(n, 'LOUO fold')} [bootstrap 95 % CI over users]. Bold: the "
+            "best non-oracle method of the column.")
     n_seeds = {len(i["seeds"]) for i in manifest.get("method_info", {}).values() if i.get("seeds")}
     if n_seeds and max(n_seeds) >= 2:
         text += (" A method marked (k seeds) was trained once per seed: mean over the seeds of its "
@@ -320,8 +472,151 @@ def _legend(manifest: dict) -> str:
     return text
 
 
+def marks_note(manifest: dict, short: bool = False) -> str:
+    """What the marks of a table say, for the line under it.
+
+    ``▲`` / ``▼``: significantly better / worse than the column's bold cell by a
+    two-sided Wilcoxon signed-rank test paired over folds; says when the run's
+    folds are too few for any mark.
+
+    Parameters
+    ----------
+    manifest : dict
+        The run's ``manifest.json`` (its ``folds``).
+    short : bool, default False
+        The one-line key under a table of the summary, whose legend has the rest.
+    """
+    n = len(manifest.get("folds", []))
+    if short:
+        return (f"{BETTER_MARK} / {WORSE_MARK}: significantly better / worse than the bold cell of the column "
+                "(Wilcoxon signed-rank, see above); oracles are not marked.")
+    text = (f"{BETTER_MARK} / {WORSE_MARK}: significantly better / worse than the bold cell of the column "
+            f"(two-sided Wilcoxon signed-rank test paired over the held-out users, p < {P_THRESHOLD:g}; the "
+            "direction is the way the users' paired differences lean); no mark: no significant difference. "
+            "Oracles read the true labels: never bold, never marked.")
+    if n < 2:
+        return text + f" With {_count(n, 'LOUO fold')} there is no test, so no mark."
+    p_min = 2.0 / 2 ** n
+    if p_min >= P_THRESHOLD:
+        text += (f" With {_count(n, 'LOUO fold')} the smallest attainable p is 2 / {2 ** n} = {p_min:.3g}, so no "
+                 "cell can be marked.")
+    return text
+
+
+def hold_limited(cells: list[dict], methods: list[str] = ()) -> list[str]:
+    """Trajectory methods whose tuning collapsed to ``hold``: the same per-fold MAE at every step.
+
+    A method is listed when it has MAE cells at the same (step, variable) as
+    ``hold``, over the same folds, each fold's value within
+    :data:`HOLD_TOLERANCE` of ``hold``'s: e.g. a Kalman filter whose fitted
+    noise chose the hold limit. Cells need their per-fold
+    values (``folds``, as :func:`load_cells` gives them); without them no method
+    is listed.
+
+    Parameters
+    ----------
+    cells : list of dict
+    methods : list of str, optional
+        The table order of the result (else sorted).
+    """
+    mae: dict = defaultdict(dict)
+    for c in cells:
+        if c["task"] == TRAJECTORY and c["metric"] == "mae" and c.get("folds") and not c.get("oracle"):
+            mae[c["method"]][(c["horizon_step"], c["variable"])] = c["folds"]
+    hold = mae.get("hold")
+    if not hold:
+        return []
+
+    def same(a: dict, b: dict) -> bool:
+        return set(a) == set(b) and all(abs(a[f] - b[f]) <= HOLD_TOLERANCE for f in a)
+
+    found = {m for m, got in mae.items()
+             if m != "hold" and set(got) == set(hold) and all(same(got[k], hold[k]) for k in hold)}
+    order = [m for m in methods if m in found]
+    return order + sorted(found - set(order))
+
+
+def _hold_note(method: str) -> str:
+    why = ("is tuned to hold (its fitted noise chose the hold limit)" if method.startswith("kf-")
+           else "reduces to hold")
+    tolerance = f"{HOLD_TOLERANCE:.0e}".replace("e-0", "e-")
+    return f"`{method}` {why}: its MAE equals `hold`'s in every fold at every step (within {tolerance} mm)."
+
+
+def _tex_note(text: str) -> list[str]:
+    """A note under a LaTeX table: Markdown code spans as typewriter text."""
+    parts = re.split(r"`([^`]*)`", text)
+    body = "".join(f"\\texttt{{{tex_escape(x)}}}" if i % 2 else tex_escape(x) for i, x in enumerate(parts))
+    return ["\\par\\smallskip", f"{{\\footnotesize {body}}}"]
+
+
+def _caption(title: str, legend: str) -> str:
+    """``\\caption{...}`` of a table: its title after the colon, the first letter capitalised, and the legend."""
+    head = title.split(": ", 1)[-1]
+    return f"\\caption{{{tex_escape(head[:1].upper() + head[1:])}. {tex_escape(legend)}}}"
+
+
+def tex_header(body: str, name: str, wide: bool = False) -> str:
+    """The comment that opens a ``.tex`` table: the smallest document that compiles it.
+
+    Lines ``%   \\documentclass...`` through ``%   \\end{document}``: booktabs always
+    (the rules), amssymb where the table has a mark (``\\blacktriangle``).
+
+    Parameters
+    ----------
+    body : str
+        The table's LaTeX.
+    name : str
+        Its file name, for the ``\\input`` line.
+    wide : bool, default False
+        Add the (optional) landscape geometry that gives a wide table room.
+    """
+    packages = ["booktabs"] + (["amssymb"] if "\\blacktriangle" in body else [])
+    lines = [f"% {name}: a booktabs table written by `dvbench report`. The smallest document that compiles it:",
+             "%   \\documentclass{article}", f"%   \\usepackage{{{','.join(packages)}}}"]
+    if wide:
+        lines.append("%   \\usepackage[margin=1cm,landscape]{geometry}  % optional: room for its width")
+    lines += ["%   \\begin{document}", f"%   \\input{{{name}}}", "%   \\end{document}"]
+    return "\n".join(lines) + "\n"
+
+
+def table2_rows(has_range: bool, quoting: bool) -> tuple[tuple, tuple]:
+    """Table II's ``(metric, label)`` rows: of each computed method, and of each quoted one.
+
+    In a run with ``mape_range`` rows, the computed methods' MAPE row is
+    ``mape_range`` (:data:`MAPE_RANGE_LABEL`), followed, where the table quotes the
+    paper, by ``mape`` in the paper's definition (:data:`MAPE_PAPER_LABEL`), the one
+    its quoted rows are in and the paper comparison compares. A run without them (one
+    written before ``mape_range`` existed) gets :data:`TABLE2_METRICS` for both.
+
+    Parameters
+    ----------
+    has_range : bool
+        The run has ``mape_range`` cells at the table's step.
+    quoting : bool
+        The table carries the paper's rows.
+
+    Returns
+    -------
+    computed, quoted : tuple of (str, str)
+    """
+    if not has_range:
+        return TABLE2_METRICS, TABLE2_METRICS
+    paper_rows = TABLE2_METRICS[:2] + (("mape", MAPE_PAPER_LABEL),)
+    computed = TABLE2_METRICS[:2] + (("mape_range", MAPE_RANGE_LABEL),) + (paper_rows[2:] if quoting else ())
+    return computed, paper_rows
+
+
+def _md_text(text: str) -> str:
+    """Text for a Markdown table cell: its ``|`` escaped."""
+    return text.replace("|", "\\|")
+
+
 def table2(cells: list[dict], manifest: dict, methods: list[str], quoted: list[dict] = ()) -> dict | None:
     """Table II in Markdown, LaTeX and CSV (None when no method forecasts trajectories).
+
+    The rows of each method are :func:`table2_rows`' (RMSE, MAE, MAPE); in a run with
+    ``mape_range`` the legend (the LaTeX caption) says what its MAPE is divided by.
 
     Parameters
     ----------
@@ -335,59 +630,80 @@ def table2(cells: list[dict], manifest: dict, methods: list[str], quoted: list[d
     quoted : list of dict, optional
         The paper's rows (:func:`benchmarks.paper.quoted_for`): those at the
         table's horizon go under a rule, as printed.
+
+    Returns
+    -------
+    dict or None
+        ``md``, ``tex`` (opening with :func:`tex_header`), ``csv``; ``step``,
+        ``seconds``, ``columns``, ``methods``, ``cells`` (``{(method, variable,
+        metric): cell}`` at the step), ``quoted``, ``notes`` (the Markdown
+        notes under the table: a method tuned to hold, :func:`hold_limited`),
+        ``rows`` and ``paper_rows`` (:func:`table2_rows`).
     """
     step = closest_step(cells, TRAJECTORY, 1.0)
     if step is None:
         return None
+    mark_cells(cells)
     at = {(c["method"], c["variable"], c["metric"]): c for c in cells
           if c["task"] == TRAJECTORY and c["horizon_step"] == step}
     secs = next(c["horizon_s"] for c in cells if c["task"] == TRAJECTORY and c["horizon_step"] == step)
     cols = trajectory_columns(manifest, cells)
-    traj = [m for m in methods if any(k[0] == m for k in at)]
     from_paper = quoted_values(quoted, TRAJECTORY, secs)
+    has_range = any(k[2] == "mape_range" for k in at)
+    rows_of, paper_rows = table2_rows(has_range, bool(from_paper))
+    traj = [m for m in methods if any(k[0] == m and k[2] in dict(rows_of) for k in at)]
     title = f"Table II: trajectory prediction at {secs:g} s ({manifest.get('dataset', {}).get('name', '')})"
-    legend = _legend(manifest) + (" " + _quoted_legend("Table II") if from_paper else "")
+    mape_notes = ([MAPE_RANGE_NOTE] + ([MAPE_PAPER_NOTE] if from_paper else [])) if has_range else []
+    legend = " ".join([_legend(manifest)] + mape_notes + ([_quoted_legend("Table II")] if from_paper else []))
+    notes = [_hold_note(m) for m in hold_limited(cells, traj)]
     md = [f"## {title}", "", legend, "",
           "| method | metric | " + " | ".join(_var_md(v) for v in cols) + " |",
           "|---|---|" + "---|" * len(cols)]
-    tex = ["\\begin{table*}[t]", "\\centering",
-           f"\\caption{{{tex_escape(title.split(': ', 1)[1])}. {tex_escape(legend)}}}",
+    tex = ["\\begin{table*}[t]", "\\centering", _caption(title, legend + " " + marks_note(manifest)),
            "\\label{tab:trajectory}", "\\small", "\\begin{tabular}{ll" + "r" * len(cols) + "}", "\\toprule",
            "Method & Metric & " + " & ".join(_var_tex(v) for v in cols) + " \\\\", "\\midrule"]
     records = []
     for i, m in enumerate(traj):
-        for j, (metric, label) in enumerate(TABLE2_METRICS):
+        for j, (metric, label) in enumerate(rows_of):
             row = [at.get((m, v, metric)) for v in cols]
             if all(c is None for c in row):
                 continue
             name = _label(manifest, m) if j == 0 else ""
-            md.append(f"| {name} | {label} | " + " | ".join(md_cell(c) for c in row) + " |")
+            md.append(f"| {name} | {_md_text(label)} | " + " | ".join(md_cell(c) for c in row) + " |")
             tex.append(f"{tex_escape(name)} & {tex_escape(label)} & " + " & ".join(tex_cell(c) for c in row)
                        + " \\\\")
             records += [c for c in row if c is not None]
         if i < len(traj) - 1:
             tex.append("\\midrule")
-    quoted_records = _quoted_table2(from_paper, cols, step, secs, md, tex)
-    tex += ["\\bottomrule", "\\end{tabular}", "\\end{table*}", ""]
-    return {"md": "\n".join(md) + "\n", "tex": "\n".join(tex), "csv": _table_csv(records, quoted_records, manifest),
-            "step": step, "seconds": secs, "columns": cols, "methods": traj, "cells": at, "quoted": from_paper}
+    quoted_records = _quoted_table2(from_paper, cols, step, secs, md, tex, paper_rows)
+    tex += ["\\bottomrule", "\\end{tabular}"]
+    for note in notes:
+        tex += _tex_note(note)
+    tex += ["\\end{table*}", ""]
+    md += ["", marks_note(manifest)] + [x for note in notes for x in ("", note)]
+    body = "\n".join(tex)
+    return {"md": "\n".join(md) + "\n", "tex": tex_header(body, "table2.tex", wide=True) + body,
+            "csv": _table_csv(records, quoted_records, manifest), "step": step, "seconds": secs, "columns": cols,
+            "methods": traj, "cells": at, "quoted": from_paper, "notes": notes, "rows": rows_of,
+            "paper_rows": paper_rows}
 
 
-def _quoted_table2(from_paper: dict, cols: list[str], step: int, secs: float, md: list, tex: list) -> list[dict]:
-    """Append the paper's Table II rows under a rule to ``md`` and ``tex``; their CSV records."""
+def _quoted_table2(from_paper: dict, cols: list[str], step: int, secs: float, md: list, tex: list,
+                   rows_of: tuple = TABLE2_METRICS) -> list[dict]:
+    """Append the paper's Table II rows (``rows_of``: their ``(metric, label)``) under a rule; their CSV records."""
     if not from_paper:
         return []
     md.append(_md_rule(len(cols) + 2))
     tex += _tex_rule(len(cols) + 2)
     records = []
     for i, (m, values) in enumerate(from_paper.items()):
-        for j, (metric, label) in enumerate(TABLE2_METRICS):
+        for j, (metric, label) in enumerate(rows_of):
             row = [values.get((v, metric)) for v in cols]
             if all(x is None for x in row):
                 continue
             name = m if j == 0 else ""
-            cells = [quoted_number(x, metric) for x in row]
-            md.append(f"| {name} | {label} | " + " | ".join(cells) + " |")
+            cells = [quoted_number(x, metric, _row_precision(values, metric)) for x in row]
+            md.append(f"| {name} | {_md_text(label)} | " + " | ".join(cells) + " |")
             tex.append(f"{tex_escape(name)} & {tex_escape(label)} & "
                        + " & ".join(x.replace("–", "--") for x in cells) + " \\\\")
             records += [_quoted_record(m, TRAJECTORY, step, secs, v, metric, x)
@@ -395,6 +711,91 @@ def _quoted_table2(from_paper: dict, cols: list[str], step: int, secs: float, md
         if i < len(from_paper) - 1:
             tex.append("\\midrule")
     return records
+
+
+TABLE2B_LEGEND = (
+    "CRPS: continuous ranked probability score of each coordinate's forecast distribution, mean over x1..z2; "
+    "IS95: interval score of each coordinate's central 95 % interval (its width plus 40 × the distance by "
+    "which the truth falls outside), mean over x1..z2; ES: energy score of each arm's 3-D forecast, mean over "
+    "arm1, arm2; all three in mm, lower is better. 3-D coverage95: the share of frames whose true arm position "
+    "lies inside the forecast's 95 % ellipsoid, mean over arm1, arm2, in % (95 is calibrated, below "
+    "overconfident; no best). A method with a point forecast only has no spread.")
+"""Under Table IIb: what each column is."""
+
+
+def table2b(cells: list[dict], manifest: dict, methods: list[str]) -> dict | None:
+    """Table IIb: the proper scores of the methods with a spread, at Table II's horizon.
+
+    Columns (:data:`TABLE2B_COLUMNS`): CRPS and the interval score IS95 (means
+    over x1..z2), the energy score ES and the arms' 3-D 95 % coverage (means over
+    arm1, arm2; the ``xyz`` and ``arms`` rows of :func:`derived_rows`), each
+    where a method of the run has its rows: a run made before these metrics
+    existed has no Table IIb. Every trajectory method of Table II has a row; one
+    without a spread (no covariance: none of these scores, nor an NLL) shows
+    :data:`NO_SPREAD` in every cell.
+
+    Parameters
+    ----------
+    cells : list of dict
+        Per-cell summaries (the rows of ``per_horizon.csv``, :func:`load_cells`).
+    manifest : dict
+        The run's ``manifest.json``.
+    methods : list of str
+        Methods in table order (:func:`method_order`).
+
+    Returns
+    -------
+    dict or None
+        ``md``, ``body`` (the table and its notes, for the summary), ``tex``,
+        ``csv`` (a ``note`` column: ``no spread`` on the rows of a method without
+        one), ``seconds``, ``columns`` and ``cells``; None when no column has a
+        value.
+    """
+    step = closest_step(cells, TRAJECTORY, 1.0)
+    if step is None:
+        return None
+    mark_cells(cells)
+    at = {(c["method"], c["variable"], c["metric"]): c for c in cells
+          if c["task"] == TRAJECTORY and c["horizon_step"] == step}
+    cols = [(metric, v, label) for metric, v, label in TABLE2B_COLUMNS if any(k[1:] == (v, metric) for k in at)]
+    if not cols:
+        return None
+    secs = next(c["horizon_s"] for c in cells if c["task"] == TRAJECTORY and c["horizon_step"] == step)
+    traj = [m for m in methods if any(k[0] == m and k[2] in dict(TABLE2_METRICS) for k in at)]
+    spread_metrics = {metric for metric, _, _ in TABLE2B_COLUMNS} | {"nll"}
+    spread = {m for (m, _, metric) in at if metric in spread_metrics}
+    title = f"Table IIb: probabilistic scores at {secs:g} s ({manifest.get('dataset', {}).get('name', '')})"
+    legend = _legend(manifest)
+    under = [marks_note(manifest), TABLE2B_LEGEND]
+    heads = [label for _, _, label in cols]
+    body = ["| method | " + " | ".join(heads) + " |", "|---|" + "---|" * len(cols)]
+    tex = ["\\begin{table}[t]", "\\centering", _caption(title, " ".join([legend] + under)),
+           "\\label{tab:probabilistic}", "\\small", "\\begin{tabular}{l" + "r" * len(cols) + "}", "\\toprule",
+           "Method & " + " & ".join(tex_escape(h) for h in heads) + " \\\\", "\\midrule"]
+    records, missing = [], []
+    nan = float("nan")
+    for m in traj:
+        row = [at.get((m, v, metric)) for metric, v, _ in cols]
+        if m in spread:
+            md_row, tex_row = [md_cell(c) for c in row], [tex_cell(c) for c in row]
+            records += [{**c, "note": ""} for c in row if c is not None]
+        else:
+            md_row = tex_row = [NO_SPREAD] * len(cols)
+            missing += [{"method": m, "oracle": False, "task": TRAJECTORY, "horizon_step": step, "horizon_s": secs,
+                         "variable": v, "metric": metric, "mean": nan, "std": nan, "ci_low": nan, "ci_high": nan,
+                         "n_folds": 0, "better": better(metric) or "", "best": False, "best_method": "",
+                         "p_vs_best": nan, "n_seeds": 0, "std_seeds": nan, "note": NO_SPREAD}
+                        for metric, v, _ in cols]
+        body.append(f"| {_label(manifest, m)} | " + " | ".join(md_row) + " |")
+        tex.append(f"{tex_escape(_label(manifest, m))} & " + " & ".join(tex_row) + " \\\\")
+    tex += ["\\bottomrule", "\\end{tabular}", "\\end{table}", ""]
+    tex_text = "\n".join(tex)
+    md = [f"## {title}", "", legend, ""] + body + [x for note in under for x in ("", note)]
+    body += ["", TABLE2B_LEGEND]
+    return {"md": "\n".join(md) + "\n", "body": "\n".join(body),
+            "tex": tex_header(tex_text, "table2b.tex") + tex_text,
+            "csv": _csv(records + missing, _columns(manifest) + ["note"]), "seconds": secs, "columns": cols,
+            "cells": at}
 
 
 def table3(cells: list[dict], manifest: dict, methods: list[str], quoted: list[dict] = ()) -> dict | None:
@@ -417,14 +818,14 @@ def table3(cells: list[dict], manifest: dict, methods: list[str], quoted: list[d
     est = [c for c in cells if c["task"] == ESTIMATE]
     if not state and not est:
         return None
+    mark_cells(cells)
     title = f"Table III: surgical state prediction ({manifest.get('dataset', {}).get('name', '')})"
     s1 = next(c["horizon_s"] for c in state if c["horizon_step"] == closest_step(state, STATE, 1.0)) if state else 0.0
     from_paper = quoted_values(quoted, STATE, s1)
     legend = _legend(manifest) + (" " + _quoted_legend("Table III") if from_paper else "")
     md = []
     tex = ["\\begin{table}[t]", "\\centering",
-           f"\\caption{{{tex_escape(title.split(': ', 1)[1])}. {tex_escape(legend)} "
-           "Accuracy and macro-F1 in \\%.}",
+           _caption(title, f"{legend} Accuracy and macro-F1 in %. {marks_note(manifest)}"),
            "\\label{tab:state}", "\\small"]
     records, quoted_records = [], []
     if state:
@@ -467,8 +868,10 @@ def table3(cells: list[dict], manifest: dict, methods: list[str], quoted: list[d
         md.append("")
     tex += ["\\end{table}", ""]
     head = [f"## {title}", "", legend + " Accuracy and macro-F1 in %.", ""]
-    return {"md": "\n".join(head + md), "body": "\n".join(md), "tex": "\n".join(tex),
-            "csv": _table_csv(records, quoted_records, manifest), "quoted": from_paper}
+    body = "\n".join(tex)
+    return {"md": "\n".join(head + md + [marks_note(manifest), ""]), "body": "\n".join(md),
+            "tex": tex_header(body, "table3.tex") + body, "csv": _table_csv(records, quoted_records, manifest),
+            "quoted": from_paper}
 
 
 def _quoted_table3(from_paper: dict, cols: list[tuple], seconds: float, md: list, tex: list) -> list[dict]:
@@ -522,34 +925,39 @@ def _hold_mean(t2: dict, metric: str = "mae") -> float | None:
     return c["mean"] if c and math.isfinite(c["mean"]) and c["mean"] > 0 else None
 
 
-HOLD_NOTE = "× hold: the row's mean x,y,z MAE over this run's `hold`."
+HOLD_NOTE = "× hold: the row's mean x,y,z {metric} over this run's `hold`."
 CROSS_COPY_NOTE = (f"(cross-copy): a quoted row's mean x,y,z is the mean of its six printed cells, on the paper's "
                    f"copy ({paper.PAPER_COPY}), over this run's `hold` on this copy; the paper reports no hold.")
+_HEADLINE_LABELS = {"mae": "MAE", "rmse": "RMSE"}
 
 
-def _headline_mae(t2: dict, manifest: dict) -> list[str]:
+def _headline(t2: dict, manifest: dict, metric: str = "mae") -> list[str]:
+    """A headline table of the summary: ``metric`` (MAE or RMSE) per column at 1 s, its ratio to hold, notes."""
     cols = t2["columns"]
-    hold = _hold_mean(t2) if AXIS_MEAN in cols else None
+    hold = _hold_mean(t2, metric) if AXIS_MEAN in cols else None
     ratio = ["× hold"] if hold else []
-    lines = [f"### Trajectory MAE (mm) at {t2['seconds']:g} s", "",
+    name = _HEADLINE_LABELS[metric]
+    lines = [f"### Trajectory {name} (mm) at {t2['seconds']:g} s", "",
              "| method | " + " | ".join([_var_md(v) for v in cols] + ratio) + " |",
              "|---|" + "---|" * (len(cols) + len(ratio))]
     for m in t2["methods"]:
-        mean = t2["cells"].get((m, AXIS_MEAN, "mae"))
+        mean = t2["cells"].get((m, AXIS_MEAN, metric))
         extra = [f"{mean['mean'] / hold:.3f}" if mean else "–"] if hold else []
         lines.append(f"| {_label(manifest, m)} | "
-                     + " | ".join([md_cell(t2["cells"].get((m, v, "mae"))) for v in cols] + extra) + " |")
+                     + " | ".join([md_cell(t2["cells"].get((m, v, metric))) for v in cols] + extra) + " |")
     if t2.get("quoted"):
         lines.append(_md_rule(len(cols) + len(ratio) + 1))
         for m, values in t2["quoted"].items():
-            mean = axis_mean(values, "mae", cols)
-            row = [quoted_number(mean if v == AXIS_MEAN else values.get((v, "mae")), "mae") for v in cols]
+            mean = axis_mean(values, metric, cols)
+            digits = _row_precision(values, metric)
+            row = [quoted_number(mean if v == AXIS_MEAN else values.get((v, metric)), metric, digits) for v in cols]
             extra = [f"{mean / hold:.3f} (cross-copy)" if mean is not None else "–"] if hold else []
             lines.append(f"| {m} | " + " | ".join(row + extra) + " |")
-    lines.append("")
+    lines += ["", marks_note(manifest, short=True)]
     if hold:
-        lines += [HOLD_NOTE + (" " + CROSS_COPY_NOTE if t2.get("quoted") else ""), ""]
-    return lines
+        lines += ["", HOLD_NOTE.format(metric=name) + (" " + CROSS_COPY_NOTE if t2.get("quoted") else "")]
+    lines += [x for note in t2.get("notes", ()) for x in ("", note)]
+    return lines + [""]
 
 
 def _seeds_lines(manifest: dict) -> list[str]:
@@ -567,9 +975,161 @@ def _seeds_lines(manifest: dict) -> list[str]:
     return [text]
 
 
+GLOSSARY = (
+    (r"\| x1 \|", "x1, y1, z1, x2, y2, z2",
+     "the camera-frame coordinates of arm 1's and arm 2's end-effector (the tool tip), in mm; a cell is the "
+     "error in that coordinate."),
+    (r"\| d1 \|", "d1, d2",
+     "the distance of arm k's end-effector from the camera (the norm of its camera-frame position); a cell is "
+     "the error in that distance, predicted minus true, not the 3-D position error."),
+    (r"mean x,y,z", "mean x,y,z",
+     "per fold, the mean of the six coordinate cells x1..z2 (d1, d2 left out), then over folds like any cell; "
+     "for MAE and RMSE only (the MAPE of a coordinate that passes near 0 would swamp it)."),
+    (r"Trajectory MAE", "MAE, RMSE",
+     "mean absolute error and root mean squared error over the held-out user's frames at that horizon, in mm; "
+     "RMSE weighs large misses more."),
+    (r"Trajectory MAE", "MAPE (Table II)",
+     "MAPE (% of range): 100 × MAE / the range of the variable's true values over the held-out user's windows "
+     "at that horizon (the span between their 1st and 99th percentiles, so a stray sample does not set it), in "
+     "%: a fixed scale that does not depend on where the camera frame's origin is."),
+    (re.escape(paper.QUOTED_NOTE), "MAPE (|e/y|, paper)",
+     "Table II's MAPE in the paper's definition, beside its quoted rows only: the mean of |error / true value|, "
+     "in %, frames with a true value of 0 left out. It depends on where the camera frame's origin is (a "
+     "coordinate whose positions pass near 0 gets a huge one, one far from 0 a small one)."),
+    (r"× hold", "× hold",
+     "the row's mean x,y,z over that of `hold` (the last observed position, held still): below 1 beats "
+     "standing still."),
+    (r"cross-copy", "(cross-copy)",
+     "a ratio of a quoted row (on the paper's copy of the data) to this run's `hold` (on this copy)."),
+    (r"Table IIb", "CRPS",
+     "continuous ranked probability score of each coordinate's Gaussian forecast (for a point forecast it "
+     "would be the MAE), mean over x1..z2, in mm; lower is better."),
+    (r"Table IIb", "IS95",
+     "interval score of each coordinate's central 95 % interval: its width plus 40 × the distance by which the "
+     "truth falls outside it, mean over x1..z2, in mm; lower is better."),
+    (r"Table IIb", "ES",
+     "energy score of each arm's 3-D forecast (the CRPS of a vector), mean over arm1, arm2, in mm; lower is "
+     "better."),
+    (r"Table IIb", "3-D coverage95",
+     "the share of frames whose true arm position lies inside the forecast's 95 % ellipsoid, mean over arm1, "
+     "arm2, in %: 95 is calibrated, below is overconfident, above underconfident (no best)."),
+    (r"Table IIb", NO_SPREAD, "the method forecasts a point (no covariance), so it has no probabilistic score."),
+    (r"\| accuracy \d", "accuracy 0.5 s, 1 s, 2 s",
+     "the share of labeled frames whose state predicted that far ahead is the true one, in % (unlabeled frames "
+     "left out)."),
+    (r"macro-F1", "macro-F1",
+     "the F1 score of each state that occurs at that step, averaged with equal weight, in %: rare gestures count "
+     "as much as common ones."),
+    (r"Brier", "Brier",
+     "the squared error of the predicted state probabilities, summed over states and averaged over frames: 0 is "
+     "perfect, lower is better."),
+    (r"Current-frame recognition", "current-frame recognition (0 s)",
+     "a causal state estimator's reading of the current state, no look-ahead, scored like a prediction 0 s "
+     "ahead."),
+    (r"\*\*\d", "bold, ▲, ▼",
+     "bold: the best non-oracle method of a column; ▲ / ▼: a cell significantly better / worse than it "
+     "(two-sided Wilcoxon signed-rank test paired over the held-out users, p < 0.05). Coverage has no best."),
+    (r"oracle", "(oracle)",
+     "a method that reads the true state labels: an upper reference, not a competitor, so never bold and never "
+     "marked."),
+    (r"\(\d+ seeds?\)", "(k seeds)",
+     "a learned method trained once per seed: its cell is the mean over seeds of its fold-averaged value ± its "
+     "std over seeds."),
+    (re.escape(paper.QUOTED_NOTE), "quoted rows",
+     f"the rows under the rule are the daVinciNet paper's ({paper.SHORT_CITATION}) as printed, on its copy of "
+     "the data: never bold, in no test and no CI."),
+    (r"H_kin", "H_kin",
+     "daVinciNet's encoding of the kinematics window: an LSTM with input attention over the kinematic series."),
+    (r"H_scene", "H_scene",
+     "daVinciNet's encoding of the endoscope video: per-frame features of the whole frame, then an LSTM."),
+    (r"H_RoI", "H_RoI",
+     "daVinciNet's encoding of the tool scene: a small CNN over a crop around each instrument's end-effector "
+     "(found by the instrument tracker), then an LSTM per instrument."),
+    (r"\bQ\b", "Q = {H_scene, H_RoI, H_kin}",
+     "the three encodings concatenated over features: what the full model's decoders attend over "
+     "(H_scene+H_kin: without the RoI encoding)."),
+    (r"Fusion-K", "Fusion-KVE",
+     "the causal state estimator from Kinematics, Vision and system Events that supplies the historic state "
+     "sequence (Fusion-K: kinematics only; KV: without events)."),
+)
+"""``(pattern, term, meaning)``: the summary's glossary has an entry where its text matches the pattern."""
+GLOSSARY_WITHOUT_MAPE_RANGE = {
+    "MAPE (Table II)": "the mean of |error / true value|, in %, frames with a true value of 0 left out; a coordinate "
+                       "whose positions pass near 0 gets a huge MAPE, so read it down a column, not across.",
+    "MAPE (|e/y|, paper)": None}
+"""The meanings of :data:`GLOSSARY` in a run without ``mape_range`` rows (written before it existed); None: no entry."""
+GLOSSARY_METRICS = (
+    (("mape_range",), "mape, mape_range",
+     "mape: the mean of |error / true value|, in %; mape_range: Table II's MAPE (% of range), 100 × MAE / the "
+     "1st-99th percentile span of the true values."),
+    (("ade", "fde"), "ade, fde",
+     "average and final displacement error: an arm's 3-D Euclidean error averaged over steps 1..h and at step "
+     "h, in mm (variables arm1, arm2, and arms, their mean)."),
+    (("nll",), "nll",
+     "Gaussian negative log-likelihood of the truth under the forecast, in nats: per coordinate from its "
+     "marginal, `all` from the full covariance; lower is better."),
+    (("coverage95",), "coverage95",
+     "the share of truths inside the forecast's 95 % region: per coordinate |error| within 1.96 sigma, `all` "
+     "the ellipsoid of all coordinates, arm1 / arm2 each arm's 3-D ellipsoid; 95 % is calibrated."),
+    (("coverage50", "coverage80", "coverage90", "coverage99"), "coverage50 ... coverage99",
+     "the same at the 50-99 % levels."),
+    (("crps", "interval95", "energy"), "crps, interval95, energy",
+     "CRPS, IS95 and ES per coordinate or arm (Table IIb shows their means)."),
+    (("ece",), "ece", "expected calibration error of the state forecasts: the gap between the top state's "
+     "predicted probability and how often it is the true one, averaged over confidence bins (0 is calibrated)."),
+    (("log_loss",), "log_loss", "the mean negative log probability given to the true state, in nats; lower is "
+     "better."),
+)
+"""``(metrics, term, meaning)``: the glossary's entries for the other metrics of ``per_horizon.csv``."""
+
+
+def glossary(text: str, metrics=(), manifest: dict | None = None) -> list[str]:
+    """The summary's closing glossary: every column and mark that ``text`` uses, and the run's other metrics.
+
+    Parameters
+    ----------
+    text : str
+        The summary so far (:data:`GLOSSARY`'s patterns are searched in it).
+    metrics : iterable of str
+        The metrics of the run's cells: those of :data:`GLOSSARY_METRICS` get an
+        entry under ``per_horizon.csv``; without ``mape_range`` the MAPE entry is
+        the one of :data:`GLOSSARY_WITHOUT_MAPE_RANGE` (a run written before it).
+    manifest : dict, optional
+        The run's ``manifest.json``: an oracle among its methods adds the oracle entry.
+
+    Returns
+    -------
+    list of str
+        Markdown lines (none when nothing matched).
+    """
+    metrics = set(metrics)
+    oracles = any(is_oracle(manifest or {}, m) for m in (manifest or {}).get("methods", []))
+    old = {} if "mape_range" in metrics else GLOSSARY_WITHOUT_MAPE_RANGE
+    entries = [f"- **{term}**: {old.get(term, meaning)}" for pattern, term, meaning in GLOSSARY
+               if (oracles if term == "(oracle)" else re.search(pattern, text)) and old.get(term, meaning)]
+    extra = [f"  - **{term}**: {meaning}" for names, term, meaning in GLOSSARY_METRICS
+             if metrics & set(names)]
+    if extra:
+        entries += ["- Also in `tables/per_horizon.csv` (every step and variable, with the same statistics):"] + extra
+    return ["## Glossary", ""] + entries + [""] if entries else []
+
+
+def _some(n, noun: str) -> str:
+    """:func:`_count` of a number that may be missing from the manifest (``"? trials"``)."""
+    return _count(n, noun) if isinstance(n, int) else f"{n} {noun}s"
+
+
+def _horizons(hs: list[int], rate: float) -> str:
+    if not hs:
+        return "horizons ?"
+    if min(hs) == max(hs):
+        return f"horizon {_count(min(hs), 'step')} ({min(hs) / rate:g} s)"
+    return f"horizons {min(hs)}-{max(hs)} steps ({min(hs) / rate:g}-{max(hs) / rate:g} s)"
+
+
 def summary_markdown(manifest: dict, t2: dict | None, t3: dict | None, figures: list[Path],
-                     out: Path) -> str:
-    """The page a person reads first: what ran, the headline tables, the figures.
+                     out: Path, t2b: dict | None = None, cells: list[dict] = ()) -> str:
+    """The page a person reads first: what ran, the headline tables, the figures, a glossary.
 
     Parameters
     ----------
@@ -580,6 +1140,11 @@ def summary_markdown(manifest: dict, t2: dict | None, t3: dict | None, figures: 
         The figure files written.
     out : Path
         The results folder (links are relative to it).
+    t2b : dict, optional
+        :func:`table2b`, shown after the trajectory tables.
+    cells : list of dict, optional
+        The run's cells: the glossary also names the metrics of ``per_horizon.csv``
+        that they hold.
     """
     cfg = manifest.get("config", {})
     ds = manifest.get("dataset", {})
@@ -590,12 +1155,13 @@ def summary_markdown(manifest: dict, t2: dict | None, t3: dict | None, figures: 
     failed = manifest.get("failed", {})
     lines = [f"# dvbench run: {ds.get('name', '')}", "",
              f"- status **{manifest.get('status', '?')}**: {manifest.get('jobs_done', '?')} of "
-             f"{manifest.get('jobs_total', '?')} jobs done, {len(failed)} failed in the last execution "
+             f"{_some(manifest.get('jobs_total', '?'), 'job')} done, {len(failed)} failed in the last execution "
              f"({timing.get('this_execution', 0):.1f} s, executor {manifest.get('executor', 'local')})",
              f"- dataset `{cfg.get('dataset')}` (fingerprint `{str(ds.get('fingerprint', ''))[:12]}`): "
-             f"{ds.get('n_trials', '?')} trials of {len(users)} users, {ds.get('frames', '?')} rows at {rate:g} Hz",
-             f"- preset `{cfg.get('preset')}`, seed {cfg.get('seed')}, T_obs {cfg.get('t_obs')}, horizons "
-             + (f"{min(hs)}-{max(hs)} steps ({min(hs) / rate:g}-{max(hs) / rate:g} s)" if hs else "?"),
+             f"{_some(ds.get('n_trials', '?'), 'trial')} of {_count(len(users), 'user')}, "
+             f"{_some(ds.get('frames', '?'), 'row')} at {rate:g} Hz",
+             f"- preset `{cfg.get('preset')}`, seed {cfg.get('seed')}, T_obs {cfg.get('t_obs')}, "
+             + _horizons(hs, rate),
              *_seeds_lines(manifest),
              f"- LOUO folds (held-out users): {', '.join(manifest.get('folds', []))}"
              + ("; a validation user is drawn from each fold's training users" if cfg.get("validation") else ""),
@@ -605,11 +1171,14 @@ def summary_markdown(manifest: dict, t2: dict | None, t3: dict | None, figures: 
     for m in manifest.get("methods", []):
         info = manifest.get("method_info", {}).get(m, {})
         lines.append(f"- `{m}` ({'+'.join(info.get('tasks', []))}): {info.get('description', '')}")
-    lines += ["", "## Headline results", "", _legend(manifest), ""]
+    lines += ["", "## Headline results", "", _legend(manifest) + " " + marks_note(manifest), ""]
     if t2:
-        lines += _headline_mae(t2, manifest)
+        lines += _headline(t2, manifest, "mae") + _headline(t2, manifest, "rmse")
+    if t2b:
+        lines += [f"### Probabilistic scores at {t2b['seconds']:g} s (Table IIb)", "", t2b["body"].strip(), ""]
     if t3:
-        lines += ["### State prediction (accuracy and macro-F1 in %)", "", t3["body"].strip(), ""]
+        lines += ["### State prediction (accuracy and macro-F1 in %)", "", t3["body"].strip(), "",
+                  marks_note(manifest, short=True), ""]
     lines += ["Full tables: " + ", ".join(f"[{p.name}](tables/{p.name})" for p in
                                          sorted((out / "tables").glob("*")) if p.suffix in (".md", ".tex", ".csv")),
               ""]
@@ -622,6 +1191,7 @@ def summary_markdown(manifest: dict, t2: dict | None, t3: dict | None, figures: 
     if failed:
         lines += ["## Failed jobs", "", "Tracebacks are in `manifest.json` (`failed`) and `run.log`.", ""]
         lines += [f"- `{k}`: {v.strip().splitlines()[-1] if v else ''}" for k, v in failed.items()] + [""]
+    lines += glossary("\n".join(lines), {c["metric"] for c in cells}, manifest)
     return "\n".join(lines)
 
 
@@ -653,8 +1223,9 @@ def _comparison_intro(manifest: dict) -> str:
     ds = manifest.get("dataset", {})
     return (f"The daVinciNet paper's Tables II and III ({paper.CITATION}), {paper.QUOTED_NOTE}: as printed, on "
             f"its copy of JIGSAWS Suturing ({paper.PAPER_COPY}). This run: `{ds.get('name', '')}`, "
-            f"{ds.get('n_trials', '?')} trials of {len(ds.get('users', {}))} users, "
-            f"{len(manifest.get('folds', []))} LOUO folds, preset `{manifest.get('config', {}).get('preset')}`; "
+            f"{_some(ds.get('n_trials', '?'), 'trial')} of {_count(len(ds.get('users', {})), 'user')}, "
+            f"{_count(len(manifest.get('folds', [])), 'LOUO fold')}, preset "
+            f"`{manifest.get('config', {}).get('preset')}`; "
             "each of its cells is the mean over the folds (for a method marked (k seeds), of its means over "
             "seeds). The paper reports no `hold`, so the ratio of a quoted cell to this run's `hold` compares "
             "two copies of the data (cross-copy).")
@@ -673,20 +1244,21 @@ def _trajectory_lines(t2: dict, here: list[tuple[str, str]], hold: dict | None) 
         h = hold.get((v, metric))
         return f"{x / h:.2f}" if h else "–"
 
+    rows_of = t2.get("paper_rows", TABLE2_METRICS)  # in the paper's definitions: MAPE is ``mape``, |e / y|
     for m, values in t2["quoted"].items():
-        for j, (metric, label) in enumerate(TABLE2_METRICS):
+        for j, (metric, label) in enumerate(rows_of):
             row = [axis_mean(values, metric, cols) if v == AXIS_MEAN and metric != "mape" else values.get((v, metric))
                    for v in cols]
-            lines.append(f"| {m if j == 0 else ''} | {label} | "
+            lines.append(f"| {m if j == 0 else ''} | {_md_text(label)} | "
                          + " | ".join(cell(x, v, metric) for x, v in zip(row, cols)) + " |")
     for m, name in here:
         if hold is not None and m == "hold":
             continue
-        for j, (metric, label) in enumerate(TABLE2_METRICS):
+        for j, (metric, label) in enumerate(rows_of):
             row = [t2["cells"].get((m, v, metric)) for v in cols]
             if all(c is None for c in row):
                 continue
-            lines.append(f"| {name if j == 0 else ''} | {label} | "
+            lines.append(f"| {name if j == 0 else ''} | {_md_text(label)} | "
                          + " | ".join(cell(c["mean"] if c else None, v, metric) for c, v in zip(row, cols)) + " |")
     return lines + [""]
 
@@ -739,8 +1311,8 @@ def _d_lines(t2: dict, best_kf: str | None) -> list[str]:
         where = ("every row of the paper is above holding the last position on this copy" if lo > h else
                  "every row of the paper is below it" if hi < h else "the paper's rows lie on both sides of it")
         kf = at.get((best_kf, d, "mae")) if best_kf else None
-        text = (f"- **{d}**: the paper's MAE is {lo:.2f}-{hi:.2f} mm over its {len(got)} rows; this run's `hold` "
-                f"scores {h:.2f} mm ({lo / h:.2f}-{hi / h:.2f} × hold, cross-copy): {where}"
+        text = (f"- **{d}**: the paper's MAE is {lo:.2f}-{hi:.2f} mm over its {_count(len(got), 'row')}; this run's "
+                f"`hold` scores {h:.2f} mm ({lo / h:.2f}-{hi / h:.2f} × hold, cross-copy): {where}"
                 + (f"; `{best_kf}` scores {kf['mean']:.2f} mm." if kf else "."))
         axes = [f"{a}{k}" for a in "xyz"]
         ratios = [values[(d, "mae")] / axis_mean(values, "mae", axes) for values in t2["quoted"].values()
@@ -758,7 +1330,9 @@ def _d_lines(t2: dict, best_kf: str | None) -> list[str]:
 def paper_comparison(cells: list[dict], manifest: dict, methods: list[str], quoted: list[dict]) -> str | None:
     """Every cell of the paper's Tables II and III beside this run's rows, as Markdown.
 
-    The trajectory block gives RMSE, MAE and MAPE per coordinate and ``d`` at 1 s:
+    The trajectory block gives RMSE, MAE and MAPE per coordinate and ``d`` at 1 s,
+    MAPE in the paper's definition (``mape``, mean ``|e / y|``; labelled
+    :data:`MAPE_PAPER_LABEL` in a run that also has ``mape_range``):
     the paper's rows as printed (their mean x,y,z: the mean of the six printed
     coordinates), then this run's ``hold``, best Kalman filter and other
     trajectory methods (:func:`comparison_methods`), each cell the mean over
@@ -790,9 +1364,11 @@ def paper_comparison(cells: list[dict], manifest: dict, methods: list[str], quot
         return None
     here = comparison_methods(t2["cells"], manifest, methods)
     best_kf = next((m for m, name in here if name.endswith("(best Kalman filter)")), None)
+    mape = (" MAPE is the paper's definition, the mean of |error / true value|, the one its rows are printed in; "
+            "this run's Table II also gives MAPE (% of range)." if "mape_range" in dict(t2.get("rows", ())) else "")
     lines = [_comparison_intro(manifest), "",
              f"**Table II, {t2['seconds']:g} s ahead**: RMSE and MAE in mm, MAPE in % (a quoted row's mean x,y,z: "
-             "the mean of its six printed coordinates).", ""]
+             f"the mean of its six printed coordinates).{mape}", ""]
     lines += _trajectory_lines(t2, here, None)
     if any(m == "hold" for m, _ in here):
         hold = {(v, metric): c["mean"] for (m, v, metric), c in t2["cells"].items() if m == "hold"}
@@ -826,7 +1402,8 @@ def load_cells(out, seed: int | None = None) -> tuple[list[dict], dict, list[str
     Returns
     -------
     cells : list of dict
-        :func:`benchmarks.stats.summarize` of its ``metrics.csv``, oracles marked.
+        :func:`summarize_run` of its ``metrics.csv``: oracles flagged, per-fold
+        values, marks.
     manifest : dict
     methods : list of str
         :func:`method_order`.
@@ -839,11 +1416,121 @@ def load_cells(out, seed: int | None = None) -> tuple[list[dict], dict, list[str
     rows, manifest = load_run(out)
     seed = int(manifest.get("seed", 0) if seed is None else seed)
     methods = method_order(manifest, rows)
+    return summarize_run(rows, manifest, methods, seed), manifest, methods
+
+
+_ARM = re.compile(r"arm\d+")
+_COORD = re.compile(r"[xyz]\d+")
+
+
+def derived_rows(rows: list[dict]) -> list[dict]:
+    """Metric rows of the derived means that Table IIb shows, per (method, fold, seed, step).
+
+    ``xyz``: the mean over the coordinates x1..z2 of :data:`AXIS_SCORES` (CRPS,
+    interval score), like :mod:`benchmarks.stats`' mean x,y,z of RMSE and MAE;
+    ``arms``: the mean over arm1, arm2 of :data:`ARM_SCORES` (energy score, 3-D
+    coverage95). A (fold, seed, step) enters only with every coordinate (arm)
+    the method has anywhere; a mean the rows already hold is not made again.
+
+    Parameters
+    ----------
+    rows : list of dict
+        ``metrics.csv`` rows.
+
+    Returns
+    -------
+    list of dict
+        New rows with the same keys, variable ``xyz`` or ``arms``, ``n`` the
+        smallest of their parts'.
+    """
+    groups: dict = defaultdict(list)
+    have = set()
+    for r in rows:
+        metric, var = r["metric"], r["variable"]
+        if r["task"] != TRAJECTORY or metric not in AXIS_SCORES + ARM_SCORES:
+            continue
+        kind = AXIS_MEAN if metric in AXIS_SCORES else ARMS_MEAN
+        if var == kind:
+            have.add((r["method"], metric))
+        elif (_COORD if kind == AXIS_MEAN else _ARM).fullmatch(var):
+            groups[(r["method"], r["fold"], r.get("seed"), r["horizon_step"], metric)].append(r)
+    parts: dict = defaultdict(int)
+    for (method, *_, metric), group in groups.items():
+        parts[(method, metric)] = max(parts[(method, metric)], len({r["variable"] for r in group}))
+    out = []
+    for (method, *_, metric), group in groups.items():
+        if (method, metric) in have or len({r["variable"] for r in group}) < parts[(method, metric)]:
+            continue
+        out.append({**group[0], "variable": AXIS_MEAN if metric in AXIS_SCORES else ARMS_MEAN,
+                    "value": float(np.mean([r["value"] for r in group])), "n": min(int(r["n"]) for r in group)})
+    return out
+
+
+def rank_proper_scores(cells: list[dict]) -> list[dict]:
+    """Choose the best and test against it in the columns of :data:`RANKED_HERE` that have no direction yet.
+
+    The proper scores and ``mape_range``, which :mod:`benchmarks.stats` does not
+    rank. Like :func:`benchmarks.stats.summarize` for a lower-is-better metric: the
+    non-oracle cell of the lowest mean is ``best``, every other cell of the
+    column gets ``best_method`` and its Wilcoxon p against it, paired over folds.
+    Columns that :func:`benchmarks.stats.better` already ranks are left alone.
+
+    Parameters
+    ----------
+    cells : list of dict
+        Per-cell summaries with their per-fold values (``folds``); changed in place.
+
+    Returns
+    -------
+    list of dict
+        ``cells``.
+    """
+    columns: dict = defaultdict(list)
+    for c in cells:
+        if c["metric"] in RANKED_HERE and not c["better"]:
+            columns[(c["task"], c["horizon_step"], c["variable"], c["metric"])].append(c)
+    for members in columns.values():
+        candidates = [c for c in members if not c["oracle"] and math.isfinite(c["mean"])]
+        if not candidates:
+            continue
+        best = min(candidates, key=lambda c: (c["mean"], c["method"]))
+        best["best"] = True
+        for c in members:
+            c["better"], c["best_method"] = "lower", best["method"]
+            if c is not best:
+                c["p_vs_best"] = wilcoxon_p(c.get("folds") or {}, best.get("folds") or {})
+    return cells
+
+
+def summarize_run(rows: list[dict], manifest: dict, methods: list[str], seed: int = 0) -> list[dict]:
+    """The per-cell summaries of a run's metric rows, as the report uses them.
+
+    :func:`benchmarks.stats.summarize` of the rows and their :func:`derived_rows`,
+    with each cell's ``oracle`` flag and per-fold values (``folds``: ``{fold:
+    value}``, the mean over seeds), the proper scores ranked
+    (:func:`rank_proper_scores`) and the marks set (:func:`mark_cells`).
+
+    Parameters
+    ----------
+    rows : list of dict
+        ``metrics.csv`` rows.
+    manifest : dict
+        The run's ``manifest.json`` (which methods are oracles).
+    methods : list of str
+        The run's methods (:func:`method_order`).
+    seed : int, default 0
+        Bootstrap seed.
+    """
+    if not rows:
+        return []
+    rows = list(rows) + derived_rows(rows)
     oracles = [m for m in methods if is_oracle(manifest, m)]
-    cells = summarize(rows, oracles=oracles, seed=seed) if rows else []
+    cells = summarize(rows, oracles=oracles, seed=seed)
+    folds = fold_values(rows)
     for c in cells:
         c["oracle"] = c["method"] in oracles
-    return cells, manifest, methods
+        c["folds"] = folds.get((c["method"], c["task"], c["horizon_step"], c["variable"], c["metric"]), {})
+    return mark_cells(rank_proper_scores(cells))
 
 
 def write_report(out, seed: int | None = None, quoted: bool = True) -> list[Path]:
@@ -884,11 +1571,15 @@ def write_report(out, seed: int | None = None, quoted: bool = True) -> list[Path
 
     put("per_horizon.csv", _csv(cells, _columns(manifest)))
     t2 = table2(cells, manifest, methods, from_paper)
+    t2b = table2b(cells, manifest, methods)
     t3 = table3(cells, manifest, methods, from_paper)
-    for name, t in (("table2", t2), ("table3", t3)):
+    for name, t in (("table2", t2), ("table2b", t2b), ("table3", t3)):
         if t:
             for ext in ("md", "tex", "csv"):
                 put(f"{name}.{ext}", t[ext])
+        elif name == "table2b":  # an earlier report's, of metrics this run does not hold
+            for ext in ("md", "tex", "csv"):
+                (tables / f"{name}.{ext}").unlink(missing_ok=True)
     comparison = paper_comparison(cells, manifest, methods, from_paper)
     if comparison:
         put("paper_comparison.md", f"# The daVinciNet paper beside this run\n\n{comparison}\n{PAPER_COMPARISON_CAVEATS}\n")
@@ -896,6 +1587,6 @@ def write_report(out, seed: int | None = None, quoted: bool = True) -> list[Path
         (tables / "paper_comparison.md").unlink(missing_ok=True)
     figures = write_figures(out, cells, manifest, methods, quoted=from_paper)
     written += figures
-    atomic_write_text(out / "summary.md", summary_markdown(manifest, t2, t3, figures, out))
+    atomic_write_text(out / "summary.md", summary_markdown(manifest, t2, t3, figures, out, t2b=t2b, cells=cells))
     written.append(out / "summary.md")
     return written

@@ -7,8 +7,19 @@ a results folder's ``metrics.csv``, less the run's keys).
 Trajectory variables are the targets (x1..z2) and ``d1``, ``d2`` (distance of each
 arm's end-effector from the camera, the norm of its position). Metrics:
 
-- ``rmse``, ``mae`` (mm) and ``mape`` (mean of ``|e / y|`` in %, frames with y = 0 left
-  out) per variable;
+- ``rmse``, ``mae`` (mm), ``mape`` and ``mape_range`` (both in %) per variable:
+
+  - ``mape``: the mean of ``|e / y|`` in %, frames with y = 0 left out: the daVinciNet
+    paper's definition, kept so that its quoted rows and older results folders keep
+    their meaning. It depends on where the camera frame's origin is: a coordinate
+    whose positions pass near 0 blows up, one far from 0 shrinks;
+  - ``mape_range``: ``100 * mae / range``, the range being the span between the
+    :data:`MAPE_RANGE_PERCENTILES` (1st and 99th) percentiles of the variable's true
+    values over the scored windows at that step, so a stray sample does not set it.
+    The workspace range is a fixed, origin-free scale (adding a constant to truth
+    and forecast leaves it unchanged), whereas a per-window division by the
+    displacement from the last observed position explodes during pauses. A zero
+    range leaves the row out;
 - ``ade`` (mean Euclidean error of an arm over steps 1..h) and ``fde`` (at step h),
   variables ``arm1``, ``arm2`` and ``arms`` (their mean);
 - where a covariance exists (a method without one gets none of these rows):
@@ -78,6 +89,9 @@ it against an independent large-M estimate.
 """
 ENERGY_SEED = 20070101
 """Scrambling seed of :func:`energy_draws`: the energy scores are deterministic."""
+
+MAPE_RANGE_PERCENTILES = (1.0, 99.0)
+"""Percentiles of the true values whose span is the range of ``mape_range`` (robust to a stray sample)."""
 
 ECE_BINS = 15
 """Equal-width confidence bins on [0, 1] of ``ece`` and :func:`reliability_bins`."""
@@ -195,6 +209,9 @@ def _err_metrics(e, y, step, rate, name):
             _row(step, rate, name, "mae", np.mean(np.abs(ee)), n)]
     if nz.any():
         rows.append(_row(step, rate, name, "mape", 100.0 * np.mean(np.abs(ee[nz] / yy[nz])), int(nz.sum())))
+    lo, hi = np.percentile(yy, MAPE_RANGE_PERCENTILES)
+    if hi - lo > 0:  # a zero range (one value, or a constant truth) leaves the row out
+        rows.append(_row(step, rate, name, "mape_range", 100.0 * np.mean(np.abs(ee)) / (hi - lo), n))
     return rows
 
 

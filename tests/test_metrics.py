@@ -26,6 +26,37 @@ def test_known_errors_per_step():
     assert row["horizon_s"] == 0.2 and row["n"] == 4
 
 
+def test_mape_range_is_the_mae_over_the_span_of_the_truths_1st_to_99th_percentile():
+    N = 101
+    y = np.zeros((N, 1, 3))
+    y[:, 0, 0] = np.arange(N)           # x1: 0..100, its 1st and 99th percentiles 1 and 99: range 98
+    y[:, 0, 1] = 5.0                    # y1: constant, a zero range
+    y[:, 0, 2] = np.arange(N)
+    y[-1, 0, 2] = 1e4                   # z1: one stray sample, which the percentiles do not see
+    mu = y + np.where(np.arange(N) % 2, 2.0, -2.0)[:, None, None]  # |e| = 2 everywhere
+    s = trajectory_scores(y, TrajectoryForecast(mu), target_names=["x1", "y1", "z1"])
+    assert s.value("mape_range", "x1", 1) == pytest.approx(100 * 2 / 98)
+    assert s.value("mape_range", "z1", 1) == pytest.approx(100 * 2 / 98)
+    row = next(r for r in s if r["metric"] == "mape_range" and r["variable"] == "x1")
+    assert row["n"] == N
+    with pytest.raises(KeyError):       # a zero range leaves the row out; the paper's MAPE stays
+        s.value("mape_range", "y1", 1)
+    assert s.value("mape", "y1", 1) == pytest.approx(100 * 2 / 5)
+    assert s.value("mape", "x1", 1) == pytest.approx(100 * np.mean(2 / np.arange(1, N)))  # y = 0 left out
+
+
+def test_moving_the_origin_leaves_mape_range_and_changes_mape(rng):
+    y = rng.normal(size=(50, 2, 3)) * 10.0
+    mu = y + rng.normal(size=y.shape)
+    names = ["x1", "y1", "z1"]
+    s = trajectory_scores(y, TrajectoryForecast(mu), target_names=names)
+    moved = trajectory_scores(y + 300.0, TrajectoryForecast(mu + 300.0), target_names=names)
+    for v in names:
+        for step in (1, 2):
+            assert moved.value("mape_range", v, step) == pytest.approx(s.value("mape_range", v, step), rel=1e-9)
+            assert moved.value("mape", v, step) < 0.1 * s.value("mape", v, step)  # |e / y| shrinks far from 0
+
+
 def test_nll_and_coverage_match_scipy(rng):
     N, H, r = 200, 3, 6
     A = rng.normal(size=(N, H, r, r))

@@ -163,7 +163,9 @@ def test_quoted_rows_sit_under_a_rule_never_bold_never_tested(fixture_cells):
     assert md[rule + 1] == ("| daVinciNet (paper, H_kin) | RMSE (mm) | 2.81 | 2.42 | 3.28 | 4.16 | 3.80 | 4.26 | "
                             "4.75 | 5.92 | – |")
     assert md[rule + 2] == "|  | MAE (mm) | 2.19 | 1.95 | 2.86 | 3.70 | 3.42 | 3.91 | 4.31 | 5.34 | – |"
-    assert len(md) == rule + 10 and not any("*" in line for line in md[rule + 1:])
+    # nine quoted rows, then the line that says what the marks mean
+    assert len(md) == rule + 12 and not any("*" in line for line in md[rule + 1:]) and md[rule + 10] == ""
+    assert md[rule + 11].startswith("▲ / ▼: significantly better / worse")
     # the computed rows are what they are without the quoted ones (the paper's smaller errors take no bold)
     assert md[4:rule] == plain["md"].splitlines()[4:rule]
     assert "Rows under the rule are quoted from Qin et al. 2020" in t2["md"] and "39 trials of 8 users" in t2["md"]
@@ -174,7 +176,7 @@ def test_quoted_rows_sit_under_a_rule_never_bold_never_tested(fixture_cells):
     assert [r for r in recs if r["source"] == "computed"] == \
         [{**r, "source": "computed"} for r in csv.DictReader(io.StringIO(plain["csv"]))]
     t3 = table3(cells, manifest, methods, quoted)
-    assert "| daVinciNet (paper, Q+Fusion-KVE) | 84.30 |" in t3["md"]
+    assert "| daVinciNet (paper, Q+Fusion-KVE) | 84.3 |" in t3["md"]  # as the paper prints it
     assert t3["md"].index("| semi-markov-oracle |") < t3["md"].index("*quoted from Qin et al. 2020")
 
 
@@ -267,7 +269,8 @@ def test_latex_with_quoted_rows_compiles(reported, tmp_path):
     import subprocess
 
     doc = tmp_path / "doc.tex"
-    doc.write_text("\\documentclass{article}\n\\usepackage[margin=1cm,landscape]{geometry}\n\\usepackage{booktabs}\n"
+    doc.write_text("\\documentclass{article}\n\\usepackage[margin=1cm,landscape]{geometry}\n"
+                   "\\usepackage{booktabs,amssymb}\n"  # amssymb: the marks of the captions and cells
                    "\\begin{document}\n" + "".join(f"\\input{{{reported / 'tables' / n}}}\n"
                                                    for n in ("table2.tex", "table3.tex")) + "\\end{document}\n")
     r = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", doc.name], cwd=tmp_path,
