@@ -5,15 +5,16 @@
     dvbench run [--preset quick|paper] [--dataset synthetic|jigsaws:PATH|table:SPEC]
                 [--methods M ...] [--horizons 1-20] [--folds B,C] [--out DIR] [--jobs N]
                 [--executor local|dask://HOST:PORT] [--device cpu] [--seed N] [--seeds 0,1,2]
-                [--resume] [--config FILE.toml] [--cache-dir DIR] [--no-report] [--no-quoted] [-q]
-    dvbench report DIR [--seed N] [--no-quoted]
+                [--resume] [--config FILE.toml] [--cache-dir DIR] [--no-report] [--no-quoted]
+                [--figure-methods M ...] [-q | -v]
+    dvbench report DIR [--seed N] [--no-quoted] [--figure-methods M ...]
     dvbench methods
     dvbench data check PATH|synthetic
     dvbench data synth OUT
     dvbench perf TARGET
     dvbench study users [--dataset ...] [--preset quick|paper] [--methods M ...] [--seeds 0,1,2] [--jobs N]
                         [--folds B,C] [--max-users N] [--out DIR] [--resume] [--device cpu]
-                        [--config FILE.toml] [-q]
+                        [--config FILE.toml] [-q | -v]
     dvbench windows export --out FILE.csv|FILE.parquet [--dataset ...] [--preset ...] [--t-obs N]
                            [--horizons 1-20] [--rate-hz 10] [--folds B,C] [--seed N] [--inputs]
                            [--config FILE.toml]
@@ -24,8 +25,10 @@ Exit codes, the same for every subcommand:
 
 - **2**: the command line cannot be used as given, and nothing is written (no results
   folder is made). One line on stderr says what is wrong and what is allowed. This is
-  an unknown or malformed option, a list option given no names (``--methods`` or
-  ``--folds`` alone), a ``--device`` this machine's torch does not have (checked
+  an unknown or malformed option, a list option given no names (``--methods``,
+  ``--folds`` or ``--figure-methods`` alone), a ``--figure-methods`` name that is
+  not one of the run's methods (for ``run`` checked once the dataset is loaded,
+  before anything is written; for ``report`` before the report is written), a ``--device`` this machine's torch does not have (checked
   before the run starts; with a Dask ``--executor`` the string is only parsed, the
   workers having devices of their own), an ``--out`` that is a file, and a path that does not exist
   or is not of the kind the command needs (``report DIR`` that is no run folder,
@@ -58,6 +61,12 @@ PERF_TARGETS: dict[str, str] = {
     "vision": "benchmarks.perf_vision",
 }
 """``dvbench perf NAME`` runs ``main(argv)`` of the module named here."""
+
+
+FIGURE_METHODS_HELP = ("the run's methods drawn in fig4, fig5, fig_per_user, fig6 and fig_trajectory_sample, "
+                       "e.g. hold kf-singer gru (default: the best method of each family at 1 s, never an "
+                       "oracle, plus hold in fig4 and prior and the oracles in fig5; every method in fig6 "
+                       "and the sample)")
 
 
 class UsageError(Exception):
@@ -114,12 +123,33 @@ def _check_folder(path, what: str) -> None:
         raise UsageError(str(e)) from None
 
 
+def _figure_methods(args) -> list | None:
+    """The ``--figure-methods`` names (None: not given)."""
+    if getattr(args, "figure_methods", None) is None:
+        return None
+    names = _split_list(args.figure_methods)
+    if not names:
+        raise UsageError("--figure-methods needs at least one method name; leave it out for the default selection")
+    return names
+
+
+def _check_figure_methods(names, methods) -> None:
+    """A one-line error for a ``--figure-methods`` name that is not one of the run's ``methods``."""
+    unknown = [n for n in names if n not in methods]
+    if unknown:
+        raise UsageError(f"--figure-methods: {', '.join(repr(n) for n in unknown)} "
+                         f"{'is not a method' if len(unknown) == 1 else 'are not methods'} of this run; "
+                         f"allowed: {', '.join(methods)}")
+
+
 def _cmd_run(args) -> int:
     import json
 
     from .config import ConfigError, resolve_config
-    from .suite import execute, plan_run
+    from .figures import figure_methods as drawing
+    from .suite import execute, plan_run, stderr_is_terminal
 
+    shown = _figure_methods(args)
     cli = {"preset": args.preset, "dataset": args.dataset, "horizons": args.horizons,
            "methods": args.methods, "folds": args.folds, "out": args.out, "jobs": args.jobs,
            "executor": args.executor, "device": args.device,
@@ -130,8 +160,11 @@ def _cmd_run(args) -> int:
         config = resolve_config(cli, args.config)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # data quirks are listed in the manifest
-            plan = plan_run(config, progress=not args.quiet)
-        out = execute(plan)
+            plan = plan_run(config, progress=not args.quiet, verbose=args.verbose or stderr_is_terminal())
+        if shown is not None:  # the dataset is loaded, nothing is written yet
+            _check_figure_methods(shown, plan.methods)
+        with drawing(shown):  # the report at the end of the run draws them
+            out = execute(plan)
     except ConfigError as e:
         raise UsageError(str(e)) from None
     manifest = json.loads((out / "manifest.json").read_text())
@@ -163,7 +196,7 @@ def _cmd_study_users(args) -> int:
         config = resolve_config(cli, args.config)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # data quirks: `dvbench data check` lists them
-            plan = plan_study(config, max_users=args.max_users, progress=not args.quiet)
+            plan = plan_study(config, max_users=args.max_users, progress=not args.quiet, verbose=args.verbose)
     except ConfigError as e:
         raise UsageError(str(e)) from None
     out, failed = execute_study(plan)
@@ -237,10 +270,16 @@ def _cmd_score(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from .report import ReportError, write_report
+    from .figures import figure_methods as drawing
+    from .report import ReportError, load_run, method_order, write_report
 
+    shown = _figure_methods(args)
     try:
-        paths = write_report(args.dir, seed=args.seed, quoted=not args.no_quoted)
+        if shown is not None:  # before anything is written
+            rows, manifest = load_run(args.dir)
+            _check_figure_methods(shown, method_order(manifest, rows))
+        with drawing(shown):
+            paths = write_report(args.dir, seed=args.seed, quoted=not args.no_quoted)
     except ReportError as e:
         raise UsageError(str(e)) from None
     print(f"wrote {len(paths)} files in {args.dir}: summary.md, tables/, figures/")
@@ -256,6 +295,8 @@ def _cmd_methods(args) -> int:
         seeded = " [per seed]" if s.per_seed else ""  # runs once per --seeds entry
         print(f"{s.name:<{width}}  {tasks:<16} {s.description}{needs}{seeded}")
     print("[per seed]: the fit depends on the random seed; `dvbench run --seeds 0,1,2` runs it once per seed")
+    print("conformal(NAME), temperature(NAME): NAME with calibrated 95 % regions / temperature-scaled states "
+          "(docs/calibration.md)")
     return 0
 
 
@@ -370,7 +411,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-quoted", action="store_true", help="leave out the daVinciNet paper's quoted rows, which "
                                                              "the report shows beside a JIGSAWS Suturing run of "
                                                              "the paper's protocol")
-    r.add_argument("-q", "--quiet", action="store_true", help="no progress bars, no summary")
+    rv = r.add_mutually_exclusive_group()
+    rv.add_argument("-q", "--quiet", action="store_true", help="no progress report, no summary")
+    rv.add_argument("-v", "--verbose", action="store_true",
+                    help="the progress inside each job too (per epoch, per video frame), also when stderr is no "
+                         "terminal (default: on a terminal a job bar and those bars; otherwise one line per "
+                         "finished job)")
+    r.add_argument("--figure-methods", nargs="*", help=FIGURE_METHODS_HELP)
     r.set_defaults(func=_cmd_run)
 
     rep = sub.add_parser("report", help="tables, figures and summary.md of a results folder")
@@ -379,6 +426,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--no-quoted", action="store_true", help="leave out the daVinciNet paper's quoted rows "
                                                                "(Tables II and III, summary, fig4, "
                                                                "tables/paper_comparison.md)")
+    rep.add_argument("--figure-methods", nargs="*", help=FIGURE_METHODS_HELP)
     rep.set_defaults(func=_cmd_report)
 
     m = sub.add_parser("methods", help="list the registered methods")
@@ -436,7 +484,11 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--jobs", type=int, help="parallel jobs on this machine (joblib workers; default 1)")
     u.add_argument("--config", help="a TOML file of `dvbench run` options ([synthetic], [method_params.NAME]); "
                                     "the horizons are fixed at 0.5, 1 and 2 s (default: none)")
-    u.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no table")
+    uv = u.add_mutually_exclusive_group()
+    uv.add_argument("-q", "--quiet", action="store_true", help="no progress report, no table")
+    uv.add_argument("-v", "--verbose", action="store_true",
+                    help="the progress inside each job too (per epoch) (default: a job bar on a terminal, "
+                         "one line per finished job otherwise)")
     u.set_defaults(func=_cmd_study_users)
 
     wn = sub.add_parser("windows", help="the evaluation windows, for models outside the registry")
