@@ -160,12 +160,15 @@ def names() -> list[str]:
 
 
 WRAPPERS = {
+    # cross-fitted on the training users: on JIGSAWS one validation user's scores undercover
+    # a new user (docs/calibration.md)
     "conformal": ("dvbase.conformal", "ConformalPredictor", "trajectory",
-                  "split-conformal 95 % regions (per arm and horizon, calibrated on the validation user)"),
+                  "split-conformal 95 % regions per arm and horizon", {"calibration": "cross"}),
     "temperature": ("dvbase.temperature", "TemperatureScaledPredictor", "state",
-                    "state forecasts temperature-scaled on the validation user"),
+                    "state forecasts temperature-scaled on the validation user", {}),
 }
-"""Wrapper name -> (module, class, task the wrapped method must do, description)."""
+"""Wrapper name -> (module, class, task the wrapped method must do, description, its
+hyperparameters in every preset; ``method_params`` of the wrapper's name override them)."""
 
 
 def get(name: str) -> MethodSpec:
@@ -187,11 +190,12 @@ def get(name: str) -> MethodSpec:
         raise KeyError(f"unknown method {name!r}; allowed: {', '.join(_REGISTRY)}, "
                        f"or a wrapper {', '.join(w + '(NAME)' for w in WRAPPERS)}")
     inner = get(m.group(2).strip())
-    module, cls, task, what = WRAPPERS[m.group(1)]
+    module, cls, task, what, params = WRAPPERS[m.group(1)]
     if task not in inner.tasks:
         raise KeyError(f"{name}: {inner.name!r} makes no {task} forecasts (it does {', '.join(inner.tasks)})")
     spec = MethodSpec(f"{m.group(1)}({inner.name})", getattr(importlib.import_module(module), cls),
-                      f"{what}, of {inner.name}: {inner.description}", needs=inner.needs, inner=inner.name)
+                      f"{what}, of {inner.name}: {inner.description}", needs=inner.needs,
+                      presets={p: dict(params) for p in PRESETS}, inner=inner.name)
     _WRAPPED[name] = _WRAPPED[spec.name] = spec
     return spec
 
