@@ -27,7 +27,7 @@ from scipy.stats import chi2
 from sklearn.base import clone
 
 from .data.windows import make_windows
-from .forecast import TRAJECTORY, TrajectoryForecast, TrajectoryPredictor
+from .forecast import TRAJECTORY, TrajectoryForecast, TrajectoryPredictor, WrappedEstimator
 from .metrics import arm_groups
 
 CALIBRATIONS = ("valid", "cross")
@@ -165,7 +165,7 @@ def _check_int(name, value):
         raise ValueError(f"ConformalPredictor: {name} must be an integer >= 1, got {value!r}")
 
 
-class ConformalPredictor(TrajectoryPredictor):
+class ConformalPredictor(WrappedEstimator, TrajectoryPredictor):
     """Split-conformal regions per horizon step and arm around any trajectory predictor.
 
     The mean forecast is the wrapped estimator's; the covariance is rescaled (or,
@@ -238,22 +238,6 @@ class ConformalPredictor(TrajectoryPredictor):
         self.scale = scale
         self.t_obs = t_obs
         self.horizon = horizon
-
-    # ------------------------------------------------------------ delegation
-    @property
-    def tasks(self) -> tuple:
-        """The wrapped estimator's tasks: the trajectory forecast calibrated, any other passed through."""
-        return tuple(getattr(self.estimator, "tasks", ()))
-
-    @property
-    def oracle(self) -> bool:
-        """Whether the wrapped estimator reads ground-truth labels of the observed window."""
-        return bool(getattr(self.estimator, "oracle", False))
-
-    @property
-    def seeded(self) -> bool:
-        """Whether the wrapped estimator's fit depends on its ``random_state``."""
-        return bool(getattr(self.estimator, "seeded", False))
 
     # ------------------------------------------------------------------ fit
     def _check_params(self):

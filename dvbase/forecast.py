@@ -326,6 +326,30 @@ class Predictor(BaseEstimator):
         raise NotImplementedError
 
 
+
+class WrappedEstimator:
+    """Mixin of a meta-predictor around ``self.estimator`` (conformal, temperature).
+
+    What the wrapped estimator is, the wrapper is: its ``tasks``, whether it is an
+    oracle and whether its fit depends on ``random_state`` (the wrapper's own
+    calibration does not).
+    """
+
+    @property
+    def tasks(self) -> tuple:
+        """The wrapped estimator's tasks."""
+        return tuple(getattr(self.estimator, "tasks", ()))
+
+    @property
+    def oracle(self) -> bool:
+        """Whether the wrapped estimator reads ground-truth labels of the observed window."""
+        return bool(getattr(self.estimator, "oracle", False))
+
+    @property
+    def seeded(self) -> bool:
+        """Whether the wrapped estimator's fit depends on its ``random_state``."""
+        return bool(getattr(self.estimator, "seeded", False))
+
 class TrajectoryPredictor(Predictor):
     """Predicts future end-effector positions from observation windows.
 

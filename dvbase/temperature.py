@@ -27,7 +27,7 @@ from sklearn.utils.validation import check_is_fitted
 
 from .data.trial import UNLABELED
 from .data.windows import make_windows
-from .forecast import ESTIMATE, STATE, TRAJECTORY, Predictor, StateForecast, check_horizon
+from .forecast import ESTIMATE, STATE, TRAJECTORY, Predictor, StateForecast, WrappedEstimator, check_horizon
 
 EPS = 1e-12
 """Probabilities are clipped here before the log, so a zero stays finite under any T."""
@@ -155,7 +155,7 @@ def fit_temperature(probs, y, bounds=LOG_T_BOUNDS, xatol: float = 1e-5) -> float
 
 
 # ------------------------------------------------------------------ the wrapper
-class TemperatureScaledPredictor(Predictor):
+class TemperatureScaledPredictor(WrappedEstimator, Predictor):
     """A state method whose forecasts are temperature-scaled on the validation user.
 
     ``fit(train, valid)`` fits a clone of ``estimator`` on ``(train, valid)``, then
@@ -212,22 +212,6 @@ class TemperatureScaledPredictor(Predictor):
         self.per_step = per_step
         self.t_obs = t_obs
         self.horizon = horizon
-
-    # ------------------------------------------------ what the estimator is
-    @property
-    def tasks(self) -> tuple:
-        """The wrapped estimator's tasks (``"state"`` among them)."""
-        return tuple(getattr(self.estimator, "tasks", ()))
-
-    @property
-    def oracle(self) -> bool:
-        """Whether the wrapped estimator reads observed labels (the temperatures read only the validation user's)."""
-        return bool(getattr(self.estimator, "oracle", False))
-
-    @property
-    def seeded(self) -> bool:
-        """Whether the wrapped estimator's fit depends on its ``random_state`` (the temperatures do not)."""
-        return bool(getattr(self.estimator, "seeded", False))
 
     # ------------------------------------------------ fitting
     def _check_params(self, valid):
