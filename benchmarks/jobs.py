@@ -200,6 +200,18 @@ def score_forecasts(windows, forecasts: dict, horizons, dataset: str, method: st
 
     Estimators are scored on the current frame, horizon step 0.
 
+    The sequence metrics of :func:`dvbase.metrics.sequence_scores` (``edit``,
+    ``f1_10``, ``f1_25``, ``f1_50``, variable ``state``) are computed per test trial
+    on its windows in time order (``windows.trial_index``, ``windows.t``) and
+    averaged over the trials with a labeled frame, each trial weighing the same;
+    their ``n`` is that number of trials. An estimator's sequence is its
+    current-frame recognitions (the argmax of its beliefs, step 0) against the
+    true current states; a state forecaster's is its predictions at the step
+    :func:`prediction_sample` plots (the 1 s step, at most the longest horizon),
+    made at t for t + step, against the truth at t + step, written only when that
+    step is one of ``horizons``. Frames of unlabeled truth are removed from both
+    sequences before they are cut into segments.
+
     Parameters
     ----------
     windows : Windows
@@ -216,21 +228,44 @@ def score_forecasts(windows, forecasts: dict, horizons, dataset: str, method: st
         A forecast that cannot be scored (e.g. a covariance that is not positive
         definite), with the method and fold named.
     """
+    from dvbase.metrics import SEQUENCE_METRICS, sequence_scores
+
     rows = []
 
     def add(task, scores):
         rows.extend({"dataset": dataset, "method": method, "task": task, "fold": fold, **r} for r in scores)
+
+    def sequence_rows(pred, true, step, seconds):
+        # per trial in time order, then the mean over the trials with a labeled frame (n = trials)
+        per_trial = []
+        for k in np.unique(windows.trial_index):
+            sel = np.flatnonzero(windows.trial_index == k)
+            sel = sel[np.argsort(windows.t[sel], kind="stable")]
+            sc = sequence_scores(pred[sel], true[sel])
+            if sc["n"]:
+                per_trial.append(sc)
+        return [{"horizon_step": int(step), "horizon_s": float(seconds), "variable": "state", "metric": m,
+                 "value": float(np.mean([sc[m] for sc in per_trial])), "n": len(per_trial)}
+                for m in SEQUENCE_METRICS] if per_trial else []
 
     try:
         if TRAJECTORY in forecasts:
             add(TRAJECTORY, trajectory_scores(windows, forecasts[TRAJECTORY], list(horizons)))
         if STATE in forecasts:
             add(STATE, state_scores(windows, forecasts[STATE], list(horizons)))
+            probs = forecasts[STATE].probs
+            step = min(max(1, int(round(SAMPLE_STEP_S * windows.rate_hz))), probs.shape[1])
+            if step in set(int(h) for h in horizons):
+                add(STATE, sequence_rows(probs[:, step - 1].argmax(axis=1),
+                                         np.asarray(windows.future_states[:, step - 1]), step,
+                                         round(step / windows.rate_hz, 6)))
         if ESTIMATE in forecasts:
             sc = classification_scores(windows.states[:, -1], forecasts[ESTIMATE])
             if sc["n"]:  # every metric classification_scores gives (accuracy, ..., ece, log_loss)
                 add(ESTIMATE, [{"horizon_step": 0, "horizon_s": 0.0, "variable": "state", "metric": m,
                                 "value": float(v), "n": sc["n"]} for m, v in sc.items() if m != "n"])
+            add(ESTIMATE, sequence_rows(np.asarray(forecasts[ESTIMATE]).argmax(axis=1),
+                                        np.asarray(windows.states[:, -1]), 0, 0.0))
     except ValueError as e:
         raise ValueError(f"{method} on fold {fold}: {e}") from e
     return rows

@@ -62,7 +62,7 @@ from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 from . import paper
 from .figures import write_figures
 from .results import atomic_write_text, read_metrics
-from .stats import AXIS_MEAN, better, fold_values, summarize, wilcoxon_p
+from .stats import AXIS_MEAN, better, fold_values, summarize
 
 TABLE2_METRICS = (("rmse", "RMSE (mm)"), ("mae", "MAE (mm)"), ("mape", "MAPE (%)"))
 """Table II's ``(metric, label)`` rows in a run without ``mape_range`` rows (written before it existed)."""
@@ -89,10 +89,6 @@ AXIS_SCORES = ("crps", "interval95")
 """Per-coordinate proper scores, averaged over x1..z2 into ``xyz`` by :func:`derived_rows`."""
 ARM_SCORES = ("energy", "coverage95")
 """Per-arm scores (variables arm1, arm2), averaged into ``arms`` by :func:`derived_rows`."""
-PROPER_SCORES = frozenset({"crps", "interval95", "energy"})
-"""Proper scores, lower is better: ranked by :func:`rank_proper_scores` where :mod:`benchmarks.stats` does not."""
-RANKED_HERE = PROPER_SCORES | {"mape_range"}
-"""The lower-is-better metrics that :func:`rank_proper_scores` ranks: the proper scores and ``mape_range``."""
 TABLE2B_COLUMNS = (("crps", AXIS_MEAN, "CRPS (mm)"), ("interval95", AXIS_MEAN, "IS95 (mm)"),
                    ("energy", ARMS_MEAN, "ES (mm)"), ("coverage95", ARMS_MEAN, "3-D coverage95 (%)"))
 """Table IIb's ``(metric, variable, label)`` columns; a column shows when a method of the run has its rows."""
@@ -813,19 +809,32 @@ def table3(cells: list[dict], manifest: dict, methods: list[str], quoted: list[d
     quoted : list of dict, optional
         The paper's rows (:func:`benchmarks.paper.quoted_for`): its state
         accuracies go under a rule in the 1 s accuracy column, as printed.
+
+    Notes
+    -----
+    The recognition block (estimators at 0 s) has accuracy, macro-F1 and Brier,
+    and, where the run's metrics hold them, the segment-level scores of
+    :func:`dvbase.metrics.sequence_scores`: Edit, F1@10, F1@25, F1@50 (higher is
+    better).
     """
     state = [c for c in cells if c["task"] == STATE]
     est = [c for c in cells if c["task"] == ESTIMATE]
     if not state and not est:
         return None
     mark_cells(cells)
+    from dvbase.metrics import SEQUENCE_METRICS
+
+    # the recognition block's sequence metrics (edit score, segmental F1) where the run has them (an older run has none)
+    sequence = [m for m in SEQUENCE_METRICS if any(c["metric"] == m for c in est)]
+    units = ("Accuracy, macro-F1, Edit, F1@10, F1@25 and F1@50 in % (Edit and F1 per test trial, mean over the "
+             "held-out user's trials)." if sequence else "Accuracy and macro-F1 in %.")
     title = f"Table III: surgical state prediction ({manifest.get('dataset', {}).get('name', '')})"
     s1 = next(c["horizon_s"] for c in state if c["horizon_step"] == closest_step(state, STATE, 1.0)) if state else 0.0
     from_paper = quoted_values(quoted, STATE, s1)
     legend = _legend(manifest) + (" " + _quoted_legend("Table III") if from_paper else "")
     md = []
     tex = ["\\begin{table}[t]", "\\centering",
-           _caption(title, f"{legend} Accuracy and macro-F1 in %. {marks_note(manifest)}"),
+           _caption(title, f"{legend} {units} {marks_note(manifest)}"),
            "\\label{tab:state}", "\\small"]
     records, quoted_records = [], []
     if state:
@@ -854,11 +863,12 @@ def table3(cells: list[dict], manifest: dict, methods: list[str], quoted: list[d
     if est:
         at = {(c["method"], c["metric"]): c for c in est}
         rows = [m for m in methods if any(k[0] == m for k in at)]
-        metrics = ("accuracy", "macro_f1", "brier")
+        metrics = ("accuracy", "macro_f1", "brier") + tuple(sequence)
+        labels = {**_LABELS, "edit": "Edit", **{m: f"F1@{m[3:]}" for m in SEQUENCE_METRICS[1:]}}
         md += ["Current-frame recognition (causal state estimators, 0 s):", "",
-               "| method | " + " | ".join(_LABELS[m] for m in metrics) + " |", "|---|---|---|---|"]
-        tex += ["\\par\\medskip", "\\begin{tabular}{lrrr}", "\\toprule",
-                "Recognition (0 s) & " + " & ".join(_LABELS[m] for m in metrics) + " \\\\", "\\midrule"]
+               "| method | " + " | ".join(labels[m] for m in metrics) + " |", "|---|" + "---|" * len(metrics)]
+        tex += ["\\par\\medskip", "\\begin{tabular}{l" + "r" * len(metrics) + "}", "\\toprule",
+                "Recognition (0 s) & " + " & ".join(labels[m] for m in metrics) + " \\\\", "\\midrule"]
         for m in rows:
             row = [at.get((m, metric)) for metric in metrics]
             md.append(f"| {_label(manifest, m)} | " + " | ".join(md_cell(c) for c in row) + " |")
@@ -867,7 +877,7 @@ def table3(cells: list[dict], manifest: dict, methods: list[str], quoted: list[d
         tex += ["\\bottomrule", "\\end{tabular}"]
         md.append("")
     tex += ["\\end{table}", ""]
-    head = [f"## {title}", "", legend + " Accuracy and macro-F1 in %.", ""]
+    head = [f"## {title}", "", f"{legend} {units}", ""]
     body = "\n".join(tex)
     return {"md": "\n".join(head + md + [marks_note(manifest), ""]), "body": "\n".join(md),
             "tex": tex_header(body, "table3.tex") + body, "csv": _table_csv(records, quoted_records, manifest),
@@ -1026,6 +1036,18 @@ GLOSSARY = (
     (r"Current-frame recognition", "current-frame recognition (0 s)",
      "a causal state estimator's reading of the current state, no look-ahead, scored like a prediction 0 s "
      "ahead."),
+    (r"\| Edit \|", "Edit",
+     "the edit score of the recognised gesture sequence (Lea et al. 2016): each test trial's frames, in time order "
+     "and unlabeled ones removed, are cut into segments (runs of one state); 100 × (1 − the Levenshtein distance "
+     "between the predicted and the true sequences of segment labels / the longer one's number of segments), in %, "
+     "per trial, then the mean over the held-out user's trials. 100: the right gestures in the right order; a "
+     "brief flicker to another state and back costs two edits; where the boundaries fall does not count."),
+    (r"\| F1@\d+", "F1@10, F1@25, F1@50",
+     "the segmental F1 score at an overlap of 10, 25, 50 % (Lea et al. 2017), in %, per trial, then the mean over "
+     "the held-out user's trials: a predicted segment is a hit when its best-overlapping true segment of the same "
+     "state, not yet hit, overlaps it by at least that share of their union (IoU), else a false positive; missed "
+     "true segments are false negatives; F1 = 2PR / (P + R). Unlike frame accuracy it punishes over-segmentation, "
+     "and the higher overlap asks for the boundaries too."),
     (r"\*\*\d", "bold, ▲, ▼",
      "bold: the best non-oracle method of a column; ▲ / ▼: a cell significantly better / worse than it "
      "(two-sided Wilcoxon signed-rank test paired over the held-out users, p < 0.05). Coverage has no best."),
@@ -1079,6 +1101,9 @@ GLOSSARY_METRICS = (
      "predicted probability and how often it is the true one, averaged over confidence bins (0 is calibrated)."),
     (("log_loss",), "log_loss", "the mean negative log probability given to the true state, in nats; lower is "
      "better."),
+    (("edit", "f1_10", "f1_25", "f1_50"), "edit, f1_10, f1_25, f1_50",
+     "the recognition block's Edit and F1@10/25/50; also for the state forecasters, on each trial's sequence of "
+     "predictions 1 s ahead against the truth 1 s later (n: the number of trials)."),
 )
 """``(metrics, term, meaning)``: the glossary's entries for the other metrics of ``per_horizon.csv``."""
 
@@ -1466,49 +1491,13 @@ def derived_rows(rows: list[dict]) -> list[dict]:
     return out
 
 
-def rank_proper_scores(cells: list[dict]) -> list[dict]:
-    """Choose the best and test against it in the columns of :data:`RANKED_HERE` that have no direction yet.
-
-    The proper scores and ``mape_range``, which :mod:`benchmarks.stats` does not
-    rank. Like :func:`benchmarks.stats.summarize` for a lower-is-better metric: the
-    non-oracle cell of the lowest mean is ``best``, every other cell of the
-    column gets ``best_method`` and its Wilcoxon p against it, paired over folds.
-    Columns that :func:`benchmarks.stats.better` already ranks are left alone.
-
-    Parameters
-    ----------
-    cells : list of dict
-        Per-cell summaries with their per-fold values (``folds``); changed in place.
-
-    Returns
-    -------
-    list of dict
-        ``cells``.
-    """
-    columns: dict = defaultdict(list)
-    for c in cells:
-        if c["metric"] in RANKED_HERE and not c["better"]:
-            columns[(c["task"], c["horizon_step"], c["variable"], c["metric"])].append(c)
-    for members in columns.values():
-        candidates = [c for c in members if not c["oracle"] and math.isfinite(c["mean"])]
-        if not candidates:
-            continue
-        best = min(candidates, key=lambda c: (c["mean"], c["method"]))
-        best["best"] = True
-        for c in members:
-            c["better"], c["best_method"] = "lower", best["method"]
-            if c is not best:
-                c["p_vs_best"] = wilcoxon_p(c.get("folds") or {}, best.get("folds") or {})
-    return cells
-
-
 def summarize_run(rows: list[dict], manifest: dict, methods: list[str], seed: int = 0) -> list[dict]:
     """The per-cell summaries of a run's metric rows, as the report uses them.
 
     :func:`benchmarks.stats.summarize` of the rows and their :func:`derived_rows`,
     with each cell's ``oracle`` flag and per-fold values (``folds``: ``{fold:
     value}``, the mean over seeds), the proper scores ranked
-    (:func:`rank_proper_scores`) and the marks set (:func:`mark_cells`).
+    and the marks set (:func:`mark_cells`).
 
     Parameters
     ----------
@@ -1530,7 +1519,7 @@ def summarize_run(rows: list[dict], manifest: dict, methods: list[str], seed: in
     for c in cells:
         c["oracle"] = c["method"] in oracles
         c["folds"] = folds.get((c["method"], c["task"], c["horizon_step"], c["variable"], c["metric"]), {})
-    return mark_cells(rank_proper_scores(cells))
+    return mark_cells(cells)
 
 
 def write_report(out, seed: int | None = None, quoted: bool = True) -> list[Path]:

@@ -34,8 +34,9 @@ from collections import defaultdict
 import numpy as np
 from scipy.stats import bootstrap, wilcoxon
 
-LOWER_IS_BETTER = frozenset({"rmse", "mae", "mape", "brier", "nll", "ade", "fde"})
-HIGHER_IS_BETTER = frozenset({"accuracy", "macro_f1"})
+LOWER_IS_BETTER = frozenset({"rmse", "mae", "mape", "mape_range", "brier", "nll", "ade", "fde",
+                             "crps", "interval95", "energy", "ece", "log_loss"})
+HIGHER_IS_BETTER = frozenset({"accuracy", "macro_f1", "edit", "f1_10", "f1_25", "f1_50"})
 AXIS_MEAN = "xyz"
 _AXIS = re.compile(r"[xyz]\d+")
 

@@ -51,6 +51,22 @@ top-label confidence: :data:`ECE_BINS` equal-width bins on [0, 1], right-closed,
 ``-log p(true state)``, p clipped at 1e-12, nats). Unlabeled frames (-1) are left
 out. :func:`reliability_bins` gives the per-bin counts behind ``ece``, to be summed
 over folds for a reliability diagram.
+
+Sequence metrics of surgical-gesture recognition (:func:`sequence_scores`), on one
+trial's sequence of frame labels, prediction against truth; a segment is a run of
+one label (:func:`segments`):
+
+- ``edit``: the edit score (Lea et al. 2016, "Temporal convolutional networks"),
+  ``100 * (1 - d / max(m, n))``, d the Levenshtein distance between the predicted
+  and the true sequence of segment labels, m and n their numbers of segments
+  (:func:`edit_score`). It counts over-segmentation (a flicker to another label
+  and back costs two edits) and ignores where the boundaries are;
+- ``f1_10``, ``f1_25``, ``f1_50``: the segmental F1 at IoU overlaps of 10, 25 and
+  50 % (:data:`SEGMENTAL_OVERLAPS`; Lea et al. 2017), in % (:func:`segmental_f1`).
+
+Frames whose truth is unlabeled (-1) are removed from both sequences before they
+are cut into segments. The benchmark computes them per held-out trial and averages
+over trials (see :func:`benchmarks.jobs.score_forecasts`).
 """
 
 from __future__ import annotations
@@ -95,6 +111,11 @@ MAPE_RANGE_PERCENTILES = (1.0, 99.0)
 
 ECE_BINS = 15
 """Equal-width confidence bins on [0, 1] of ``ece`` and :func:`reliability_bins`."""
+
+SEGMENTAL_OVERLAPS = (0.10, 0.25, 0.50)
+"""IoU thresholds of the segmental F1 rows ``f1_10``, ``f1_25``, ``f1_50`` of :func:`sequence_scores`."""
+SEQUENCE_METRICS = ("edit",) + tuple(f"f1_{round(100 * o)}" for o in SEGMENTAL_OVERLAPS)
+"""The metric names of :func:`sequence_scores`: ``edit``, ``f1_10``, ``f1_25``, ``f1_50``."""
 
 _ES_CHUNK = 256  # windows per es_ensemble call: keeps the (chunk, M, 3) arrays in cache
 
@@ -524,3 +545,185 @@ def state_scores(truth, forecast: StateForecast, steps: Sequence[int] | None = N
             rows += [_row(s, rate, "state", m, sc[m], sc["n"])
                      for m in ("accuracy", "macro_f1", "brier", "ece", "log_loss")]
     return Scores(rows)
+
+
+def segments(labels) -> list[tuple[int, int, int]]:
+    """The runs of one label in a sequence, in order: ``[(label, start, end), ...]``.
+
+    Parameters
+    ----------
+    labels : array_like of int, shape (T,)
+
+    Returns
+    -------
+    list of tuple of int
+        ``(label, start, end)`` with ``end`` exclusive (frames ``start .. end - 1``);
+        consecutive segments have different labels. Empty for an empty sequence.
+
+    Examples
+    --------
+    >>> segments([0, 0, 1, 1, 1, 0])
+    [(0, 0, 2), (1, 2, 5), (0, 5, 6)]
+    """
+    y = np.asarray(labels)
+    if y.ndim != 1:
+        raise ValueError(f"labels must be 1-D, got shape {y.shape}")
+    if y.size == 0:
+        return []
+    starts = np.concatenate([[0], np.flatnonzero(y[1:] != y[:-1]) + 1])
+    ends = np.concatenate([starts[1:], [y.size]])
+    return [(int(y[a]), int(a), int(b)) for a, b in zip(starts, ends)]
+
+
+def _pair(pred, true) -> tuple[np.ndarray, np.ndarray]:
+    p, t = np.asarray(pred), np.asarray(true)
+    if p.ndim != 1 or p.shape != t.shape:
+        raise ValueError(f"predicted labels of shape {p.shape} do not match true labels of shape {t.shape}")
+    return p, t
+
+
+def _levenshtein(a: Sequence[int], b: Sequence[int]) -> int:
+    """Edit distance (insertions, deletions, substitutions of cost 1) between two label sequences."""
+    if len(a) < len(b):
+        a, b = b, a
+    b = np.asarray(b)
+    n = len(b)
+    j = np.arange(n + 1)
+    row = j.copy()  # distances from the empty prefix of a
+    for i, x in enumerate(a, start=1):
+        step = np.empty(n + 1, dtype=np.int64)
+        step[0] = i
+        # deletion from above or substitution from the diagonal, then insertions along the row:
+        # D[i, j] = min_k<=j (step[k] + j - k), a running minimum of step - j
+        step[1:] = np.minimum(row[1:] + 1, row[:-1] + (b != x))
+        row = np.minimum.accumulate(step - j) + j
+    return int(row[-1])
+
+
+def edit_score(pred, true) -> float:
+    """The edit score of a predicted label sequence (Lea et al. 2016), in %.
+
+    ``100 * (1 - d / max(m, n))``: d is the Levenshtein distance between the
+    sequences of segment labels (:func:`segments`) of ``pred`` (m segments) and
+    ``true`` (n segments). Segment lengths and boundaries do not count, only the
+    order of the segments.
+
+    Parameters
+    ----------
+    pred, true : array_like of int, shape (T,)
+        Frame labels, aligned. Unlabeled frames are not removed here (see
+        :func:`sequence_scores`).
+
+    Returns
+    -------
+    float
+        100 for the same segment sequence; NaN when both are empty; 0 when one is.
+
+    Raises
+    ------
+    ValueError
+        ``pred`` and ``true`` of different shapes, or not 1-D.
+    """
+    p, t = _pair(pred, true)
+    a, b = [s[0] for s in segments(p)], [s[0] for s in segments(t)]
+    if not a and not b:
+        return float("nan")
+    return float(100.0 * (1.0 - _levenshtein(a, b) / max(len(a), len(b))))
+
+
+def segmental_f1(pred, true, overlap: float) -> float:
+    """The segmental F1 score at an IoU overlap (Lea et al. 2017), in %.
+
+    Each predicted segment, in order, is compared with the true segments of its
+    label; the one of the highest IoU (intersection over union of their frame
+    intervals) makes it a true positive when that IoU is at least ``overlap`` and
+    that true segment is not yet matched (it becomes matched); otherwise the
+    predicted segment is a false positive. As in the authors' code (and
+    MS-TCN's), a predicted segment whose best true segment is already matched is a
+    false positive even if another true segment of its label would pass.
+    Unmatched true segments are false negatives. ``F1 = 2PR / (P + R)``, P = TP /
+    (TP + FP), R = TP / (TP + FN), times 100.
+
+    Parameters
+    ----------
+    pred, true : array_like of int, shape (T,)
+        Frame labels, aligned. Unlabeled frames are not removed here (see
+        :func:`sequence_scores`).
+    overlap : float
+        The IoU threshold tau in (0, 1] (0.1, 0.25, 0.5 in the literature: F1@10,
+        F1@25, F1@50).
+
+    Returns
+    -------
+    float
+        In [0, 100]; 0 without a true positive; NaN when both sequences are empty.
+
+    Raises
+    ------
+    ValueError
+        ``pred`` and ``true`` of different shapes, or an overlap outside (0, 1].
+    """
+    if not 0.0 < overlap <= 1.0:
+        raise ValueError(f"overlap must be an IoU threshold in (0, 1], got {overlap!r}")
+    p, t = _pair(pred, true)
+    ps, ts = segments(p), segments(t)
+    if not ps and not ts:
+        return float("nan")
+    if not ps or not ts:
+        return 0.0
+    t_label = np.array([s[0] for s in ts])
+    t_start = np.array([s[1] for s in ts])
+    t_end = np.array([s[2] for s in ts])
+    used = np.zeros(len(ts), dtype=bool)
+    tp = fp = 0
+    for label, a, b in ps:
+        inter = np.clip(np.minimum(b, t_end) - np.maximum(a, t_start), 0, None)
+        union = np.maximum(b, t_end) - np.minimum(a, t_start)  # the union's span where they overlap
+        iou = np.where(t_label == label, inter / union, 0.0)
+        k = int(np.argmax(iou))
+        if iou[k] >= overlap and not used[k]:  # overlap > 0: the best has the label
+            tp += 1
+            used[k] = True
+        else:
+            fp += 1
+    fn = len(ts) - tp
+    if tp == 0:
+        return 0.0
+    precision, recall = tp / (tp + fp), tp / (tp + fn)
+    return float(100.0 * 2 * precision * recall / (precision + recall))
+
+
+def sequence_scores(pred, true) -> dict:
+    """Edit score and segmental F1@{10, 25, 50} of one trial's label sequence.
+
+    Frames whose truth is unlabeled (-1) are removed from both sequences first, so
+    the segments on either side of an unlabeled stretch join when they have the
+    same label.
+
+    Parameters
+    ----------
+    pred : array_like of int, shape (T,)
+        Predicted labels (e.g. the argmax of the beliefs), in time order.
+    true : array_like of int, shape (T,)
+        True labels, -1 = unlabeled.
+
+    Returns
+    -------
+    dict
+        ``edit`` (:func:`edit_score`), ``f1_10``, ``f1_25``, ``f1_50``
+        (:func:`segmental_f1` at :data:`SEGMENTAL_OVERLAPS`), all in %, and ``n``
+        (labeled frames); NaN values when nothing is labeled.
+
+    Raises
+    ------
+    ValueError
+        ``pred`` and ``true`` of different shapes, or not 1-D.
+    """
+    p, t = _pair(pred, true)
+    lab = t != UNLABELED
+    p, t = p[lab], t[lab]
+    out = {"edit": edit_score(p, t)}
+    for name, o in zip(SEQUENCE_METRICS[1:], SEGMENTAL_OVERLAPS):
+        out[name] = segmental_f1(p, t, o)
+    out["n"] = int(lab.sum())
+    return out

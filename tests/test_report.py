@@ -147,6 +147,52 @@ def test_table3_has_accuracy_at_three_horizons_and_the_recognition_block():
     assert "Current-frame recognition" in md and "| hmm-filter | **70.0** ± 0.0" in md
     assert "\\begin{tabular}{lrrrrr}" in t3["tex"] and "Recognition (0 s)" in t3["tex"]
     assert "\\caption{Surgical state prediction (d)." in t3["tex"]
+    # a run without the sequence metrics reports as before
+    assert "| method | accuracy | macro-F1 | Brier |\n|---|---|---|---|" in md and "Edit" not in md + t3["tex"]
+    assert "Accuracy and macro-F1 in %." in md and "\\begin{tabular}{lrrr}" in t3["tex"]
+
+
+def test_table3_recognition_block_has_edit_and_segmental_f1_where_the_run_has_them():
+    from benchmarks.report import glossary
+
+    spec = _spec()
+    seq = {"edit": [60.0 + i for i in range(6)], "f1_10": [70.0] * 6, "f1_25": [65.0] * 6,
+           "f1_50": [50.0 + i for i in range(6)]}
+    spec["hmm-filter"] |= {("estimate", 0, "state", m): v for m, v in seq.items()}
+    # a second estimator, below hmm-filter for every user in edit and F1@50, tied in F1@10
+    spec["hsmm-filter"] = {("estimate", 0, "state", m): [0.6] * 6 for m in ("accuracy", "macro_f1", "brier")} | {
+        ("estimate", 0, "state", m): [x - 5.0 if m in ("edit", "f1_50") else x for x in v] for m, v in seq.items()}
+    # a forecaster's 1 s rows (in metrics.csv and per_horizon.csv only, not in the table)
+    spec["markov"] |= {("state", 10, "state", m): [40.0] * 6 for m in seq}
+    manifest = {**MANIFEST, "methods": MANIFEST["methods"] + ["hsmm-filter"]}
+    cells = summarize_run(rows_of(spec), manifest, manifest["methods"])
+    t3 = table3(cells, manifest, manifest["methods"])
+    md = t3["md"]
+    assert ("| method | accuracy | macro-F1 | Brier | Edit | F1@10 | F1@25 | F1@50 |\n"
+            "|---|---|---|---|---|---|---|---|") in md
+    # higher is better: hmm-filter is bold, hsmm-filter worse for every user (p = 1/32 < 0.05); F1@10 tied: no mark
+    # (hsmm-filter has the better Brier)
+    assert "| hmm-filter | **70.0** ± 0.0 [70.0, 70.0] | **70.0** ± 0.0 [70.0, 70.0] | 0.700▼ ± 0.000" in md
+    line = next(x for x in md.splitlines() if x.startswith("| hmm-filter |")).split(" | ")
+    assert line[4].startswith("**62.50** ± 1.87 [") and line[5].startswith("**70.00** ± 0.00")
+    assert line[7].startswith("**52.50** ± 1.87")
+    line = next(x for x in md.splitlines() if x.startswith("| hsmm-filter |")).split(" | ")
+    assert line[4].startswith("57.50▼ ± 1.87") and line[5].startswith("70.00 ± 0.00") and line[7].startswith("47.50▼")
+    assert "Edit, F1@10, F1@25 and F1@50 in % (Edit and F1 per test trial" in md
+    assert "\\begin{tabular}{lrrrrrrr}" in t3["tex"] and "Recognition (0 s) & accuracy & macro-F1 & Brier & Edit & F1@10" \
+        in t3["tex"] and "$^{\\blacktriangledown}$" in t3["tex"]
+    assert "| markov | " in md and "40.0" not in md  # the forecaster's sequence rows are not in Table III
+    recs = list(csv.DictReader(io.StringIO(t3["csv"])))
+    assert {r["metric"] for r in recs if r["task"] == "estimate"} >= {"edit", "f1_10", "f1_25", "f1_50"}
+    best = next(r for r in recs if r["method"] == "hmm-filter" and r["metric"] == "edit")
+    assert best["best"] == "True" and best["better"] == "higher"
+    # benchmarks.stats ranks them itself (higher is better), like accuracy
+    assert all(c["better"] == "higher" for c in cells if c["metric"] in seq)
+    text = "\n".join(glossary(t3["body"], {c["metric"] for c in cells}))
+    assert "- **Edit**: the edit score" in text and "- **F1@10, F1@25, F1@50**: the segmental F1" in text
+    assert "  - **edit, f1_10, f1_25, f1_50**: " in text
+    assert "**Edit**" not in "\n".join(glossary(table3(summarize_run(rows_of(_spec()), MANIFEST, MANIFEST["methods"]),
+                                                       MANIFEST, MANIFEST["methods"])["body"]))
 
 
 @pytest.fixture(scope="module")
