@@ -198,7 +198,7 @@ class ConformalPredictor(WrappedEstimator, TrajectoryPredictor):
     calibration : {"valid", "cross"}, default "valid"
         Where the calibration windows come from: the validation user(s) ``fit`` is
         given, or cross-fitting over the training users (for each training user, a
-        clone fitted on the others, without ``valid``, forecasts its windows; the
+        clone fitted on the others, with the same ``valid``, forecasts its windows; the
         scores of all users are pooled; better with few users, costs one fit per
         training user more).
     scale : bool, default True
@@ -290,7 +290,7 @@ class ConformalPredictor(WrappedEstimator, TrajectoryPredictor):
             scaled, scores = self._score(estimator, windows)
             users = valid.users()
         else:
-            scaled, scores, users = self._cross_scores(train)
+            scaled, scores, users = self._cross_scores(train, valid)
             estimator = clone(self.estimator).fit(train, valid)
         names = tuple(getattr(estimator, "target_names_", train.target_names))
         groups = target_groups(names)
@@ -306,8 +306,14 @@ class ConformalPredictor(WrappedEstimator, TrajectoryPredictor):
         self.radius_, self.n_calibration_ = radius, n
         return self
 
-    def _cross_scores(self, train):
-        """Pooled scores of every training user's windows, each forecast by a clone fitted on the others."""
+    def _cross_scores(self, train, valid):
+        """Pooled scores of every training user's windows, each forecast by a clone fitted on the others.
+
+        Each clone is given the fold's ``valid`` as the final fit is (a learned model
+        stops early on it, a filter tunes on it too), so it differs from the final fit
+        by one training user only; without it a learned clone would draw its own
+        validation user from the remaining training users and train on one user fewer.
+        """
         users = train.users()
         length = f"{self.t_obs} + {self.horizon} rows"
         if len(users) < 2:
@@ -318,7 +324,7 @@ class ConformalPredictor(WrappedEstimator, TrajectoryPredictor):
             windows = make_windows(train.select(users=u), self.t_obs, self.horizon)
             if len(windows) == 0:
                 continue  # a user too short to score is still in the others' fits
-            est = clone(self.estimator).fit(train.select(exclude=u), None)
+            est = clone(self.estimator).fit(train.select(exclude=u), valid)
             scaled, scores = self._score(est, windows)
             parts.append(scores)
             scaled_by_user.append(scaled)

@@ -273,7 +273,7 @@ def test_cross_pools_the_scores_of_every_training_user():
     # the same radii by hand: each user's windows forecast by a filter fitted on the others
     scores = []
     for u in "BCD":
-        est = KalmanPredictor(**KF).fit(train.select(exclude=u))
+        est = KalmanPredictor(**KF).fit(train.select(exclude=u), valid)  # the fold's valid, as the final fit
         w = make_windows(train.select(users=u), T_OBS, H)
         fc = est.predict(w, H)
         scores.append(np.sqrt(group_maha(fc, w.future_targets, [3, 4, 5])))  # arm 2
