@@ -608,6 +608,29 @@ def _md_text(text: str) -> str:
     return text.replace("|", "\\|")
 
 
+def trajectory_cells_at(cells: list[dict], seconds: float) -> tuple[int | None, dict]:
+    """The trajectory step closest to ``seconds`` and its cells, marked (:func:`mark_cells`).
+
+    Parameters
+    ----------
+    cells : list of dict
+        Per-cell summaries (:func:`summarize_run`).
+    seconds : float
+
+    Returns
+    -------
+    int or None, dict
+        The step (None when there is no trajectory cell) and ``{(method, variable,
+        metric): cell}`` at it.
+    """
+    step = closest_step(cells, TRAJECTORY, seconds)
+    if step is None:
+        return None, {}
+    mark_cells(cells)
+    return step, {(c["method"], c["variable"], c["metric"]): c for c in cells
+                  if c["task"] == TRAJECTORY and c["horizon_step"] == step}
+
+
 def table2(cells: list[dict], manifest: dict, methods: list[str], quoted: list[dict] = ()) -> dict | None:
     """Table II in Markdown, LaTeX and CSV (None when no method forecasts trajectories).
 
@@ -636,12 +659,9 @@ def table2(cells: list[dict], manifest: dict, methods: list[str], quoted: list[d
         notes under the table: a method tuned to hold, :func:`hold_limited`),
         ``rows`` and ``paper_rows`` (:func:`table2_rows`).
     """
-    step = closest_step(cells, TRAJECTORY, 1.0)
+    step, at = trajectory_cells_at(cells, 1.0)
     if step is None:
         return None
-    mark_cells(cells)
-    at = {(c["method"], c["variable"], c["metric"]): c for c in cells
-          if c["task"] == TRAJECTORY and c["horizon_step"] == step}
     secs = next(c["horizon_s"] for c in cells if c["task"] == TRAJECTORY and c["horizon_step"] == step)
     cols = trajectory_columns(manifest, cells)
     from_paper = quoted_values(quoted, TRAJECTORY, secs)
@@ -747,12 +767,9 @@ def table2b(cells: list[dict], manifest: dict, methods: list[str]) -> dict | Non
         one), ``seconds``, ``columns`` and ``cells``; None when no column has a
         value.
     """
-    step = closest_step(cells, TRAJECTORY, 1.0)
+    step, at = trajectory_cells_at(cells, 1.0)
     if step is None:
         return None
-    mark_cells(cells)
-    at = {(c["method"], c["variable"], c["metric"]): c for c in cells
-          if c["task"] == TRAJECTORY and c["horizon_step"] == step}
     cols = [(metric, v, label) for metric, v, label in TABLE2B_COLUMNS if any(k[1:] == (v, metric) for k in at)]
     if not cols:
         return None
