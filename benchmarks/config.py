@@ -25,8 +25,6 @@ from collections import Counter
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
-from dvbase.conformal import ConformalPredictor, check_level
-
 from . import registry
 
 try:
@@ -452,9 +450,13 @@ def resolve_config(cli: dict | None = None, config_file: str | None = None, *,
         except KeyError as e:
             raise ConfigError(e.args[0]) from None
         level = config.method_params.get(m, {}).get("level")
-        if spec.factory is ConformalPredictor and level is not None:
-            try:
-                check_level(level)
-            except ValueError as e:
-                raise ConfigError(f"[method_params.{m}] {e}") from None
+        if spec.inner is not None and level is not None:
+            # only a wrapper's level needs it (registry.get of the wrapper has imported it already)
+            from dvbase.conformal import ConformalPredictor, check_level
+
+            if spec.factory is ConformalPredictor:
+                try:
+                    check_level(level)
+                except ValueError as e:
+                    raise ConfigError(f"[method_params.{m}] {e}") from None
     return config
