@@ -50,7 +50,7 @@ from . import figures_calibration as calib
 from .paper import features_of
 from .plotting import colours as _colours
 from .plotting import legend_below as _legend_below
-from .results import atomic_write_bytes, job_paths
+from .results import atomic_write_bytes, is_oracle, sample_path
 from .stats import AXIS_MEAN
 
 _CHI2_2D_95 = 5.991464547107979  # chi-square quantile, 2 dof, 0.95
@@ -76,10 +76,6 @@ def _curves(cells, task, metric, variable):
         if c["task"] == task and c["metric"] == metric and c["variable"] == variable:
             out.setdefault(c["method"], []).append((c["horizon_s"], c["mean"], c["ci_low"], c["ci_high"]))
     return {m: tuple(np.array(v) for v in zip(*sorted(pts))) for m, pts in out.items()}
-
-
-def _is_oracle(manifest, method) -> bool:
-    return bool(manifest.get("method_info", {}).get(method, {}).get("oracle", False))
 
 
 # ------------------------------------------------------------------ method families, styles, the selection
@@ -165,7 +161,7 @@ def family_styles(manifest: dict, methods) -> dict:
         towards, amount = _SHADES[k % len(_SHADES)]
         c = colour if towards is None else _mix(colour, towards, amount)
         out[m] = {"color": c, "marker": marker, "mfc": c if k % 2 == 0 else "white", "linestyle": ls,
-                  "family": label, "oracle": _is_oracle(manifest, m)}
+                  "family": label, "oracle": is_oracle(manifest, m)}
     return out
 
 
@@ -217,7 +213,7 @@ def _best_per_family(values: dict, manifest, methods, lower: bool) -> set:
     best: dict = {}
     for rank, m in enumerate(methods):
         v = values.get(m)
-        if v is None or not np.isfinite(v) or _is_oracle(manifest, m):
+        if v is None or not np.isfinite(v) or is_oracle(manifest, m):
             continue
         key = ((1.0 if lower else -1.0) * v, _WRAPPER.fullmatch(m) is not None, rank)
         fam = method_family(manifest, m)
@@ -255,7 +251,7 @@ def default_selection(cells, manifest: dict, methods) -> dict:
     traj = _best_per_family(mae, manifest, methods, lower=True) | ({"hold"} & has[TRAJECTORY])
     acc = {m: c["mean"] for m, c in _at_seconds(cells, STATE, "accuracy", "state").items()}
     state = _best_per_family(acc, manifest, methods, lower=False) | ({"prior"} & has[STATE])
-    oracles = [m for m in methods if m in has[STATE] and _is_oracle(manifest, m)]
+    oracles = [m for m in methods if m in has[STATE] and is_oracle(manifest, m)]
     if len(oracles) > MAX_DEFAULT_ORACLES:
         oracles = [max(oracles, key=lambda m: (acc.get(m, -np.inf), -oracles.index(m)))]
     state |= set(oracles)
@@ -519,7 +515,7 @@ def fig_accuracy(cells, manifest, methods, shown=None) -> Figure | None:
     dashed = "; dashed: oracle" if any(styles[m]["oracle"] for m in state) else ""
     fig.suptitle(f"State prediction vs horizon ({manifest.get('dataset', {}).get('name', '')}, mean over "
                  f"LOUO folds, band: 95 % CI over users{dashed})\n"
-                 f"{_selection_note(given, state, ['prior'] + [m for m in state if _is_oracle(manifest, m)])}",
+                 f"{_selection_note(given, state, ['prior'] + [m for m in state if is_oracle(manifest, m)])}",
                  fontsize=10)
     _legend_below(fig, *axes[0].get_legend_handles_labels(), ncol=3)
     return fig
@@ -609,12 +605,10 @@ def load_samples(out: Path, manifest: dict, methods) -> tuple[str | None, dict]:
     manifest : dict
     methods : list of str
     """
-    info = manifest.get("method_info", {})
     for fold in manifest.get("folds", []):
         found = {}
         for m in methods:
-            seed = (info.get(m, {}).get("seeds") or [None])[0]
-            path = job_paths(out, m, fold, seed)["sample"]
+            path = sample_path(out, manifest, m, fold)
             if path.exists():
                 with np.load(path, allow_pickle=False) as z:
                     found[m] = {k: z[k] for k in z.files}

@@ -24,9 +24,10 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from dvbase.forecast import STATE, TRAJECTORY
+from dvbase.metrics import ReliabilityBins
 
 from .plotting import colours, legend_below
-from .results import job_paths
+from .results import is_oracle, sample_path
 
 LEVELS = (50, 80, 90, 95, 99)
 """Nominal levels (%) of the ``coverage{LL}`` rows."""
@@ -87,7 +88,7 @@ def fig_coverage_levels(cells, manifest, methods) -> Figure | None:
                 arms = [_at(by_level[lv].get(m, {}).get(a, {}), secs) for a in ARMS]
                 arms = [v for v in arms if v is not None and np.isfinite(v)]
                 got.append(np.mean(arms) if arms else np.nan)
-            oracle = manifest.get("method_info", {}).get(m, {}).get("oracle", False)
+            oracle = is_oracle(manifest, m)
             ax.plot(nominal, got, marker="o", ms=4, lw=1.4, color=colours[m], label=m,
                     linestyle="--" if oracle else "-")
         ax.set_title(f"{secs:g} s ahead", fontsize=10)
@@ -128,7 +129,7 @@ def fig_coverage_horizon(cells, manifest, methods, level: int = 95) -> Figure | 
             pts = sorted(cov[m].get(arm, {}).items())
             if pts:
                 s, v = zip(*pts)
-                oracle = manifest.get("method_info", {}).get(m, {}).get("oracle", False)
+                oracle = is_oracle(manifest, m)
                 ax.plot(s, v, lw=1.4, color=colours[m], label=m, linestyle="--" if oracle else "-")
         ax.set_title(f"{arm[:-1]} {arm[-1]}: {level} % region (3-D)", fontsize=10)
         ax.set_xlabel("horizon (s)")
@@ -159,9 +160,8 @@ def reliability_counts(out: Path, manifest: dict, methods) -> dict:
     for m in methods:
         if STATE not in info.get(m, {}).get("tasks", [STATE]):
             continue
-        seed = (info.get(m, {}).get("seeds") or [None])[0]
         for fold in manifest.get("folds", []):
-            path = job_paths(Path(out), m, fold, seed)["sample"]
+            path = sample_path(out, manifest, m, fold)
             if not path.exists():
                 continue
             with np.load(path, allow_pickle=False) as z:
@@ -207,8 +207,7 @@ def fig_state_reliability(counts: dict, manifest, methods, max_methods: int = 8)
                edgecolor="tab:blue", label="accuracy in bin")
         ax.plot(mean_conf[ok], acc[ok], "o", color="tab:red", ms=3, label="(mean confidence, accuracy)")
         ax.plot([0, 1], [0, 1], color="0.5", lw=1, linestyle=":")
-        ece = float(np.nansum(n * np.abs(np.nan_to_num(acc) - np.nan_to_num(mean_conf))) / n.sum())
-        ax.set_title(f"{m}\nECE {ece:.3f}, {int(n.sum())} frames", fontsize=8)
+        ax.set_title(f"{m}\nECE {ReliabilityBins(n, conf, correct).ece:.3f}, {int(n.sum())} frames", fontsize=8)
         ax.set_xlim(0, 1)
         ax.set_ylim(0, 1)
         ax.set_xlabel("confidence of the top state", fontsize=8)

@@ -25,7 +25,8 @@ import numpy as np
 
 from dvbase.data import make_windows
 from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
-from dvbase.metrics import classification_scores, reliability_bins, state_scores, trajectory_scores
+from dvbase.metrics import (SEQUENCE_METRICS, classification_scores, reliability_bins, sequence_scores, state_scores,
+                            trajectory_scores)
 
 from .cache import ModelCache
 
@@ -195,6 +196,31 @@ def forecast_all(pred, windows, horizon: int) -> dict:
     return out
 
 
+def sample_step(rate_hz: float, horizon: int) -> int:
+    """The horizon step of :data:`SAMPLE_STEP_S` (1 s) at ``rate_hz``, within 1..``horizon``.
+
+    Parameters
+    ----------
+    rate_hz : float
+    horizon : int
+        Steps forecast.
+    """
+    return min(max(1, int(round(SAMPLE_STEP_S * rate_hz))), int(horizon))
+
+
+def trial_windows(windows, k: int) -> np.ndarray:
+    """Indices of trial ``k``'s windows in time order, shape (n,).
+
+    Parameters
+    ----------
+    windows : Windows
+    k : int
+        A value of ``windows.trial_index``.
+    """
+    sel = np.flatnonzero(windows.trial_index == k)
+    return sel[np.argsort(windows.t[sel], kind="stable")]
+
+
 def score_forecasts(windows, forecasts: dict, horizons, dataset: str, method: str, fold: str) -> list[dict]:
     """Tidy metric rows (the columns of ``metrics.csv``) of one job's forecasts.
 
@@ -228,8 +254,6 @@ def score_forecasts(windows, forecasts: dict, horizons, dataset: str, method: st
         A forecast that cannot be scored (e.g. a covariance that is not positive
         definite), with the method and fold named.
     """
-    from dvbase.metrics import SEQUENCE_METRICS, sequence_scores
-
     rows = []
 
     def add(task, scores):
@@ -239,8 +263,7 @@ def score_forecasts(windows, forecasts: dict, horizons, dataset: str, method: st
         # per trial in time order, then the mean over the trials with a labeled frame (n = trials)
         per_trial = []
         for k in np.unique(windows.trial_index):
-            sel = np.flatnonzero(windows.trial_index == k)
-            sel = sel[np.argsort(windows.t[sel], kind="stable")]
+            sel = trial_windows(windows, k)
             sc = sequence_scores(pred[sel], true[sel])
             if sc["n"]:
                 per_trial.append(sc)
@@ -254,7 +277,7 @@ def score_forecasts(windows, forecasts: dict, horizons, dataset: str, method: st
         if STATE in forecasts:
             add(STATE, state_scores(windows, forecasts[STATE], list(horizons)))
             probs = forecasts[STATE].probs
-            step = min(max(1, int(round(SAMPLE_STEP_S * windows.rate_hz))), probs.shape[1])
+            step = sample_step(windows.rate_hz, probs.shape[1])
             if step in set(int(h) for h in horizons):
                 add(STATE, sequence_rows(probs[:, step - 1].argmax(axis=1),
                                          np.asarray(windows.future_states[:, step - 1]), step,
@@ -315,12 +338,11 @@ def prediction_sample(windows, forecasts: dict, rate_hz: float) -> dict:
     if len(windows) == 0:
         return {}
     k0 = int(windows.trial_index.min())
-    sel = np.flatnonzero(windows.trial_index == k0)
-    sel = sel[np.argsort(windows.t[sel], kind="stable")]
+    sel = trial_windows(windows, k0)
     out = {"trial_id": np.array(windows.trials[k0].trial_id), "rate_hz": np.array(float(rate_hz))}
     if STATE in forecasts:
         probs = forecasts[STATE].probs
-        step = min(max(1, int(round(SAMPLE_STEP_S * rate_hz))), probs.shape[1])
+        step = sample_step(rate_hz, probs.shape[1])
         out.update(state_step=np.array(step), state_t=windows.t[sel] + step,
                    state_true=np.asarray(windows.future_states[sel, step - 1]),
                    state_pred=probs[sel, step - 1].argmax(axis=1),

@@ -61,7 +61,7 @@ from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 
 from . import paper
 from .figures import write_figures
-from .results import atomic_write_text, read_metrics
+from .results import atomic_write_text, is_oracle, read_metrics
 from .stats import AXIS_MEAN, better, fold_values, summarize
 
 TABLE2_METRICS = (("rmse", "RMSE (mm)"), ("mae", "MAE (mm)"), ("mape", "MAPE (%)"))
@@ -130,17 +130,6 @@ def method_order(manifest: dict, rows: list[dict]) -> list[str]:
     listed = [m for m in manifest.get("methods", []) if m in have]
     order = listed + sorted(have - set(listed))
     return [m for m in order if not is_oracle(manifest, m)] + [m for m in order if is_oracle(manifest, m)]
-
-
-def is_oracle(manifest: dict, method: str) -> bool:
-    """Whether the run's manifest marks ``method`` as an oracle.
-
-    Parameters
-    ----------
-    manifest : dict
-    method : str
-    """
-    return bool(manifest.get("method_info", {}).get(method, {}).get("oracle", False))
 
 
 def closest_step(cells: list[dict], task: str, seconds: float) -> int | None:

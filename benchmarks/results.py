@@ -172,3 +172,30 @@ def clean_partial(out: Path) -> None:
                     p.unlink()
                 except OSError:
                     pass
+
+
+def is_oracle(manifest: dict, method: str) -> bool:
+    """Whether the run's manifest marks ``method`` as an oracle.
+
+    Parameters
+    ----------
+    manifest : dict
+        The run's ``manifest.json``.
+    method : str
+    """
+    return bool(manifest.get("method_info", {}).get(method, {}).get("oracle", False))
+
+
+def sample_path(out: Path, manifest: dict, method: str, fold: str) -> Path:
+    """The prediction-sample file of ``method``'s job on ``fold`` (its first seed's, for a seeded method).
+
+    Parameters
+    ----------
+    out : Path
+        The results folder.
+    manifest : dict
+        The run's ``manifest.json``.
+    method, fold : str
+    """
+    seed = (manifest.get("method_info", {}).get(method, {}).get("seeds") or [None])[0]
+    return job_paths(Path(out), method, fold, seed)["sample"]

@@ -247,10 +247,9 @@ class ConformalPredictor(WrappedEstimator, TrajectoryPredictor):
                              f"got {self.calibration!r}")
         _check_int("t_obs", self.t_obs)
         _check_int("horizon", self.horizon)
-        tasks = tuple(getattr(self.estimator, "tasks", ()))
-        if TRAJECTORY not in tasks or not hasattr(self.estimator, "predict_trajectory"):
+        if TRAJECTORY not in self.tasks or not hasattr(self.estimator, "predict_trajectory"):
             raise TypeError(f"ConformalPredictor: the estimator {type(self.estimator).__name__} makes no "
-                            f"trajectory forecasts (tasks={tasks}); wrap a TrajectoryPredictor")
+                            f"trajectory forecasts (tasks={self.tasks}); wrap a TrajectoryPredictor")
 
     def fit(self, train, valid=None):
         """Fit the wrapped estimator and calibrate its regions.

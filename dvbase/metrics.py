@@ -431,6 +431,12 @@ class ReliabilityBins(NamedTuple):
     confidence: np.ndarray
     correct: np.ndarray
 
+    @property
+    def ece(self) -> float:
+        """Expected calibration error: ``sum |correct - confidence| / sum count`` (NaN with no frame)."""
+        n = float(np.sum(self.count))
+        return float(np.sum(np.abs(np.asarray(self.correct) - np.asarray(self.confidence))) / n) if n else np.nan
+
 
 def _labeled(y, probs):
     """The labeled frames' true states and probabilities, checked: (n,), (n, K)."""
@@ -471,8 +477,8 @@ def reliability_bins(y: np.ndarray, probs: np.ndarray, n_bins: int = ECE_BINS) -
     -------
     ReliabilityBins
         ``count``, ``confidence`` (sum), ``correct``, each of shape (n_bins,);
-        ``count.sum()`` is the number of labeled frames. The ``ece`` of
-        :func:`classification_scores` is ``sum |correct - confidence| / sum count``.
+        ``count.sum()`` is the number of labeled frames; their ``ece`` is that
+        of :func:`classification_scores`.
     """
     if int(n_bins) != n_bins or n_bins < 1:
         raise ValueError(f"n_bins must be a whole number >= 1, got {n_bins!r}")
@@ -512,7 +518,7 @@ def classification_scores(y: np.ndarray, probs: np.ndarray) -> dict:
     log_loss = -np.mean(np.log(np.clip(p[np.arange(n), yt], 1e-12, None)))
     return {"accuracy": float(np.mean(pred == yt)), "macro_f1": float(f1),
             "brier": float(np.mean(np.sum((p - onehot) ** 2, axis=1))),
-            "ece": float(np.sum(np.abs(b.correct - b.confidence)) / n), "log_loss": float(log_loss), "n": n}
+            "ece": b.ece, "log_loss": float(log_loss), "n": n}
 
 
 def state_scores(truth, forecast: StateForecast, steps: Sequence[int] | None = None, *,
