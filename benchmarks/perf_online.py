@@ -1,10 +1,11 @@
-"""``dvbench perf online``: latency per tick of streaming daVinciNet, CPU, batch 1.
+"""``dvbench perf online``: latency per tick of streaming daVinciNet and ``rnn-filter``, CPU, batch 1.
 
 For each method it fits the predictor briefly on a small synthetic set with the
 method's ``paper`` architecture (latency depends on the layer sizes, not on how
 long the model trained), then streams a held-out synthetic trial through
-:class:`davincinet.online.OnlinePredictor` and times every tick that makes a
-forecast (``time.perf_counter``; frames are rendered before the clock starts, so
+:class:`davincinet.online.OnlinePredictor` (the whole-history recogniser
+``rnn-filter``: :class:`davincinet.recognizer.RecognizerStream`, one GRU step per
+row) and times every tick that makes a forecast (``time.perf_counter``; frames are rendered before the clock starts, so
 decoding is not counted). It prints the median and the 99th percentile per
 method and dtype, next to the issue's targets (p99 < 10 ms for davincinet-kin,
 < 50 ms for the full model with the small backbone; 100 ms is the real-time budget
@@ -12,7 +13,7 @@ at 10 Hz).
 
 ::
 
-    dvbench perf online [--methods davincinet-kin davincinet] [--ticks 300]
+    dvbench perf online [--methods davincinet-kin davincinet rnn-filter] [--ticks 300]
                         [--dtype float32 float64] [--backbone small-cnn] [--json OUT.json]
 """
 
@@ -138,13 +139,40 @@ def measure(method: str, ticks: int = 300, dtype: str = "float64", seed: int = 0
         (``backbone`` is None for a method without video), see :func:`latency_row`.
     """
     from davincinet.online import OnlinePredictor
+    from davincinet.recognizer import RNNFilter
 
+    from . import registry
+
+    if registry.get(method).factory is RNNFilter:
+        return _measure_recognizer(method, ticks, dtype, seed)
     pred, trial = _fit_small(method, seed, backbone)
     online = OnlinePredictor(pred, dtype=dtype)
     n = min(int(ticks) + online.T + WARMUP_TICKS, len(trial))
     times, _ = stream(online, trial, n)
     used = backbone if online.needs_frames else None  # _fit_small gave every vision method this one
     return latency_row(method, dtype, used, times)
+
+
+def _measure_recognizer(method: str, ticks: int, dtype: str, seed: int) -> dict:
+    """:func:`measure` of a whole-history recogniser: one :class:`RecognizerStream` step per row."""
+    from davincinet.recognizer import RecognizerStream
+    from davincinet.training import limit_threads
+    from dvbase.data.synthetic import make_synthetic
+
+    from . import registry
+
+    limit_threads()
+    data = make_synthetic(n_users=3, trials_per_user=1, seed=seed, cycles=(4, 4), video=False)
+    users = data.users()
+    pred = registry.get(method).make("paper", epochs=1, random_state=seed).fit(data.select(users=users[:2]))
+    trial = data.select(users=users[2])[0]
+    stream_ = RecognizerStream(pred, dtype)
+    times = []
+    for t in range(min(int(ticks) + WARMUP_TICKS, len(trial))):
+        t0 = time.perf_counter()
+        stream_.step(trial.kinematics[t], trial.targets[t])
+        times.append(time.perf_counter() - t0)
+    return latency_row(method, dtype, None, times)
 
 
 def main(argv=None) -> int:

@@ -56,6 +56,13 @@ def test_measure_reports_latency_rows():
     assert 0 < kin["median_ms"] <= kin["p99_ms"] <= kin["max_ms"]
 
 
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_measure_streams_the_whole_history_recogniser(dtype):
+    row = perf_online.measure("rnn-filter", ticks=8, dtype=dtype)
+    assert row["method"] == "rnn-filter" and row["dtype"] == dtype and row["backbone"] is None
+    assert row["ticks"] == 8 and 0 < row["median_ms"] <= row["p99_ms"] <= row["max_ms"]
+
+
 def test_main_prints_the_rows_it_measured(capsys, tmp_path, monkeypatch):
     calls = []
 

@@ -1,5 +1,8 @@
 """Learned references: ``gru``, the floor below which no learned method is worth reporting,
-and ``gru-kf``, the same net correcting the tuned Singer filter's forecast.
+and ``gru-kf``, the same net correcting the tuned Singer filter's forecast; the
+whole-history state models ``rnn-filter`` (a causal GRU from the trial's first row)
+and ``neural-hsmm`` (its posterior as the scaled likelihood of ``hsmm``'s
+explicit-duration filter and forecast).
 
 ``quick`` keeps the default ``dvbench run`` short (a stride over the training windows,
 few epochs); ``paper`` is the recipe measured on JIGSAWS in docs/methods.md (64 units,
@@ -8,6 +11,8 @@ Adam 1e-3 with weight decay 1e-4, dropout 0.2, epoch chosen on the validation us
 """
 
 from davincinet.gru import GRUPredictor
+from davincinet.recognizer import RNNFilter
+from dvbase.markov.hybrid import HybridHSMM
 
 from ..registry import MethodSpec, register
 
@@ -22,3 +27,13 @@ register(MethodSpec(
     "gru-kf", GRUPredictor,
     "the gru net trained on the residual of kf-singer's forecast (starts as the filter)",
     presets={"quick": dict(QUICK, base="kf-singer"), "paper": dict(PAPER, base="kf-singer")}))
+
+RNN_QUICK = dict(hidden=32, epochs=6, patience=3, crops_per_trial=2, progress=False)
+register(MethodSpec(
+    "rnn-filter", RNNFilter,
+    "causal whole-history GRU from the trial's first row: the current state and the state 1..H rows ahead",
+    presets={"quick": dict(RNN_QUICK), "paper": {}}))
+register(MethodSpec(
+    "neural-hsmm", HybridHSMM,
+    "hsmm's explicit-duration filter and forecast driven by rnn-filter's posterior (scaled likelihood)",
+    presets={"quick": {}, "paper": {}}, inner="rnn-filter"))

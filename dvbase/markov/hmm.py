@@ -53,6 +53,32 @@ def _small_blas():
     return threadpool_limits(limits=1, user_api="blas")
 
 
+def filter_log_lik(chain, semimarkov, log_lik, keep=None):
+    """Causal beliefs from per-row log-likelihoods under a chain or an explicit-duration chain.
+
+    Parameters
+    ----------
+    chain : MarkovChain
+        Used when ``semimarkov`` is None.
+    semimarkov : SemiMarkovChain or None
+    log_lik : ndarray, shape (T, K)
+        Tempered emission log-likelihoods (or scaled likelihoods).
+    keep : array of int, optional
+        Rows whose joint (state, elapsed) belief to return as well.
+
+    Returns
+    -------
+    beliefs : ndarray, shape (T, K)
+        Alone when ``keep`` is None; else with ``joint`` (len(keep), K, D), None for the chain.
+    """
+    if semimarkov is None:
+        beliefs = forward_filter(log_lik, chain.startprob, chain.transmat)[0]
+        return beliefs if keep is None else (beliefs, None)
+    out = semimarkov_forward_filter(log_lik, semimarkov.startprob, semimarkov.hazard, semimarkov.seg_transmat,
+                                    keep)
+    return out[0] if keep is None else (out[0], out[2])
+
+
 def _held_out_user(trials, random_state):
     """Split ``trials`` into (rest, one user drawn with ``random_state``)."""
     users = trials.users()
@@ -256,12 +282,7 @@ class HMMFilter(StateEstimator):
     @staticmethod
     def _filter_ll(params, log_lik, keep=None):
         """Filter tempered log-likelihoods: beliefs (T, K), plus the joint at ``keep``."""
-        semi = params["semimarkov_"]
-        if semi is None:
-            beliefs = forward_filter(log_lik, params["chain_"].startprob, params["chain_"].transmat)[0]
-            return beliefs if keep is None else (beliefs, None)
-        out = semimarkov_forward_filter(log_lik, semi.startprob, semi.hazard, semi.seg_transmat, keep)
-        return out[0] if keep is None else (out[0], out[2])
+        return filter_log_lik(params["chain_"], params["semimarkov_"], log_lik, keep)
 
     def _validation_scores(self, params, trials, weights) -> dict:
         """Per weight: filtered accuracy, macro-F1, Brier score, log-loss over the labeled

@@ -251,26 +251,40 @@ class HMMPredictor(HMMFilter, StatePredictor):
     tasks = StatePredictor.tasks
 
     def _predict_states(self, windows, h, batch: int = 256) -> StateForecast:
-        """State distributions ``h`` steps ahead, ``probs`` (N, h, K).
+        """State distributions ``h`` steps ahead, ``probs`` (N, h, K) (:func:`propagate_filter`)."""
+        return propagate_filter(self, windows, h, batch)
 
-        Parameters
-        ----------
-        windows : Windows
-            Checked, causal windows (see :meth:`~dvbase.forecast.Predictor.predict_states`).
-        h : int
-        batch : int, default 256
-            Windows propagated together by the explicit-duration forecast.
-        """
-        K = len(self.state_names_)
-        probs = np.empty((len(windows), h, K))
-        for sel, past in windows.by_trial():
-            rows = windows.t[sel]
-            if self.semimarkov_ is None:
-                beliefs = self.filter_trial(past)
-                probs[sel] = forecast_chain(beliefs[rows], self.chain_.transmat, h)
-                continue
-            _, joint = self.filter_joint(past, rows)
-            sm = self.semimarkov_
-            for s in range(0, len(sel), batch):
-                probs[sel[s:s + batch]] = forecast_semimarkov(joint[s:s + batch], sm.hazard, sm.seg_transmat, h)
-        return StateForecast(probs, self.state_names_)
+
+def propagate_filter(model, windows, h: int, batch: int = 256) -> StateForecast:
+    """A causal filter's belief at each window's last row, propagated ``h`` steps through its dynamics.
+
+    Parameters
+    ----------
+    model : HMMFilter-like
+        Fitted: ``state_names_``, ``chain_`` (a :class:`MarkovChain`), ``semimarkov_``
+        (a :class:`SemiMarkovChain` or None), ``filter_trial(trial)`` -> (T, K) and
+        ``filter_joint(trial, rows)`` -> (beliefs, joint (n, K, D)).
+    windows : Windows
+        Checked, causal windows.
+    h : int
+    batch : int, default 256
+        Windows propagated together by the explicit-duration forecast.
+
+    Returns
+    -------
+    StateForecast
+        ``probs`` (N, h, K).
+    """
+    K = len(model.state_names_)
+    probs = np.empty((len(windows), h, K))
+    for sel, past in windows.by_trial():
+        rows = windows.t[sel]
+        if model.semimarkov_ is None:
+            beliefs = model.filter_trial(past)
+            probs[sel] = forecast_chain(beliefs[rows], model.chain_.transmat, h)
+            continue
+        _, joint = model.filter_joint(past, rows)
+        sm = model.semimarkov_
+        for s in range(0, len(sel), batch):
+            probs[sel[s:s + batch]] = forecast_semimarkov(joint[s:s + batch], sm.hazard, sm.seg_transmat, h)
+    return StateForecast(probs, model.state_names_)

@@ -1,0 +1,235 @@
+"""Hybrid explicit-duration HMM: a learned recogniser's posterior as the emission of the duration model.
+
+The hybrid HMM/neural-network recognisers of speech (Bourlard & Morgan 1994) divide
+a network's state posterior by the state prior to get a *scaled likelihood*,
+``p(x_t | s) / p(x_t) = p(s | x) / p(s)``, and let the HMM's dynamics do the rest.
+:class:`HybridHSMM` does that with any causal :class:`~dvbase.forecast.StateEstimator`
+(a whole-history recurrent recogniser, for ``neural-hsmm``) and the explicit-duration
+chain of ``hsmm`` (:class:`~dvbase.markov.semimarkov.SemiMarkovChain`):
+
+    log-likelihood(t, k) = w * (log max(p_est(k | rows 0..t), floor) - log p(k))
+
+filtered causally over (state, time in state)
+(:func:`~dvbase.markov.inference.semimarkov_forward_filter`), so the elapsed time
+is carried from row to row, and the joint belief at a window's last row is
+propagated through the duration model for the forecast
+(:func:`~dvbase.markov.predictors.propagate_filter`). The recogniser gives the
+accuracy now, the duration model the shape of the next seconds.
+
+A recurrent recogniser's posterior already reads the whole past, so successive rows'
+scaled likelihoods are far from independent; the weight w < 1 tempers them (as
+``emission_weight`` does for the Gaussian HMM) and is chosen on the validation user.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from sklearn.base import clone
+from sklearn.utils.validation import check_is_fitted
+
+from ..data.trial import UNLABELED
+from ..forecast import ESTIMATE, STATE, StateEstimator, StateForecast
+from .chain import MarkovChain
+from .hmm import DURATIONS, HMMFilter, _held_out_user, filter_log_lik
+from .predictors import propagate_filter
+from .semimarkov import SemiMarkovChain
+from .sequences import check_vocabulary
+
+SELECT_BY = ("forecast", "brier")
+
+
+class HybridHSMM(StateEstimator):
+    """Explicit-duration forecasts from a learned recogniser's beliefs (``neural-hsmm``).
+
+    Parameters
+    ----------
+    estimator : StateEstimator, optional
+        The causal recogniser whose posterior becomes the scaled likelihood (cloned
+        and fit with the same training and validation users; given this
+        predictor's ``random_state`` when it takes one). Default: a Gaussian
+        :class:`~dvbase.markov.hmm.HMMFilter`.
+    duration : {"semi-markov", "geometric"}, default "semi-markov"
+        Dynamics of the filter and the forecast: the explicit-duration chain, or
+        the first-order chain.
+    duration_family : {"negbin", "empirical"}, default "negbin"
+    alpha : float, default 0.1
+        Dirichlet pseudo-count of the transition counts.
+    emission_weight : float or "auto", default "auto"
+        The weight w of the scaled log-likelihoods; ``"auto"`` picks it from
+        ``weight_grid`` on the validation user (or, without one, on a training user
+        drawn with ``random_state``, the recogniser fit on the others for the choice).
+    weight_grid : tuple of float, default (0.03, 0.1, 0.2, 0.3, 0.5, 1.0)
+    select_by : {"forecast", "brier"}, default "forecast"
+        The validation score ``"auto"`` minimises: the Brier score of the forecast
+        ``select_s`` ahead, or that of the filtered current-state beliefs.
+    select_s : float, default 1.0
+    floor : float, default 1e-4
+        Smallest posterior probability used (a recogniser's near-zero probability
+        would otherwise veto a state for good).
+    random_state : int, default 0
+
+    Attributes
+    ----------
+    estimator_ : StateEstimator
+    state_names_ : tuple of str
+    chain_ : MarkovChain
+    semimarkov_ : SemiMarkovChain or None
+    log_prior_ : ndarray, shape (K,)
+        Log label frequencies of the training users (add-one smoothed).
+    emission_weight_ : float
+    validation_scores_ : dict of float to float
+        The ``select_by`` score per candidate weight (``"auto"`` only).
+    """
+
+    tasks = (STATE, ESTIMATE)
+
+    def __init__(self, estimator=None, duration: str = "semi-markov", duration_family: str = "negbin",
+                 alpha: float = 0.1, emission_weight="auto", weight_grid: tuple = (0.03, 0.1, 0.2, 0.3, 0.5, 1.0),
+                 select_by: str = "forecast", select_s: float = 1.0, floor: float = 1e-4, random_state: int = 0):
+        self.estimator = estimator
+        self.duration = duration
+        self.duration_family = duration_family
+        self.alpha = alpha
+        self.emission_weight = emission_weight
+        self.weight_grid = weight_grid
+        self.select_by = select_by
+        self.select_s = select_s
+        self.floor = floor
+        self.random_state = random_state
+
+    @property
+    def seeded(self) -> bool:
+        """Whether the recogniser's fit depends on ``random_state`` (a learned one)."""
+        return bool(getattr(self._template(), "seeded", False))
+
+    def _template(self):
+        return HMMFilter(random_state=self.random_state) if self.estimator is None else self.estimator
+
+    def _new_estimator(self, seed_name: str = ""):
+        est = clone(self._template())
+        if ESTIMATE not in getattr(est, "tasks", ()):
+            raise ValueError(f"HybridHSMM: estimator must be a StateEstimator (filter_trial), got "
+                             f"{type(est).__name__}")
+        if getattr(est, "oracle", False):
+            raise ValueError(f"HybridHSMM: estimator {type(est).__name__} is an oracle; the hybrid needs a causal "
+                             "recogniser that does not read labels")
+        if "random_state" in est.get_params(deep=False):
+            est.set_params(random_state=self.random_state)
+        return est
+
+    def _check_params(self):
+        if self.duration not in DURATIONS:
+            raise ValueError(f"HybridHSMM: duration must be one of {DURATIONS}, got {self.duration!r}")
+        if self.select_by not in SELECT_BY:
+            raise ValueError(f"HybridHSMM: select_by must be one of {SELECT_BY}, got {self.select_by!r}")
+        if not 0 < self.floor < 1:
+            raise ValueError(f"HybridHSMM: floor must be in (0, 1), got {self.floor!r}")
+        grid = [self.emission_weight] if self.emission_weight != "auto" else list(self.weight_grid)
+        if not grid or any(isinstance(w, str) or not w > 0 for w in grid):
+            raise ValueError("HybridHSMM: emission_weight must be > 0 or 'auto' with a non-empty weight_grid of "
+                             f"values > 0, got {self.emission_weight!r} and {self.weight_grid!r}")
+
+    # ------------------------------------------------------------------ fit
+    def _dynamics(self, trials) -> dict:
+        """Chain, duration model and log prior fit on the labels of ``trials``."""
+        counts = trials.state_counts().astype(np.float64)
+        if counts.sum() == 0:
+            raise ValueError(f"{trials.name}: no labeled frames to fit HybridHSMM on")
+        semi = (SemiMarkovChain.fit(trials, self.alpha, self.duration_family)
+                if self.duration == "semi-markov" else None)
+        return {"chain_": MarkovChain.fit(trials, self.alpha), "semimarkov_": semi,
+                "log_prior_": np.log((counts + 1.0) / (counts.sum() + len(counts)))}
+
+    def fit(self, train, valid=None):
+        """Fit the recogniser on ``train`` (early-stopping on ``valid``), the dynamics on both.
+
+        Parameters
+        ----------
+        train : TrialSet
+        valid : TrialSet, optional
+            A validation user: the recogniser's epoch choice and the weight choice.
+
+        Returns
+        -------
+        self
+        """
+        self._check_params()
+        has_valid = valid is not None and len(valid) > 0
+        everything = train
+        if has_valid:
+            check_vocabulary(train.state_names, valid.state_names, "validation trials")
+            everything = train.union(valid)
+        self.state_names_ = tuple(train.state_names)
+        self.estimator_ = self._new_estimator().fit(train, valid if has_valid else None)
+        if self.emission_weight == "auto":
+            if has_valid:
+                sel, sel_valid = self, valid
+                sel_dyn = self._dynamics(train)
+            else:  # choose on a held-out training user, with a recogniser that never saw it
+                sel_train, sel_valid = _held_out_user(train, self.random_state)
+                sel = self._new_estimator().fit(sel_train)
+                sel_dyn = self._dynamics(sel_train)
+            est = self.estimator_ if sel is self else sel
+            self.validation_scores_ = self._validation_scores(est, sel_dyn, sel_valid)
+            weight = min(self.validation_scores_, key=self.validation_scores_.get)
+        else:
+            weight = float(self.emission_weight)
+        for k, v in self._dynamics(everything).items():
+            setattr(self, k, v)
+        self.emission_weight_ = weight
+        return self
+
+    def _validation_scores(self, est, dyn: dict, trials, stride: int = 5) -> dict:
+        """Per candidate weight, the ``select_by`` Brier score over the labeled rows of ``trials``."""
+        posts = [est.filter_trial(t) for t in trials]
+        step = max(1, int(round(self.select_s * trials.rate_hz)))
+        out = {}
+        for w in self.weight_grid:
+            total, n = 0.0, 0
+            for t, post in zip(trials, posts):
+                ll = self._scaled_log_lik(post, dyn["log_prior_"], float(w))
+                if self.select_by == "brier":
+                    b, truth = filter_log_lik(dyn["chain_"], dyn["semimarkov_"], ll), t.states
+                else:
+                    rows = np.arange(0, len(t) - step, stride)
+                    if len(rows) == 0:
+                        continue
+                    probs = self._propagate(dyn, ll, rows, step)[:, -1]
+                    b, truth = probs, t.states[rows + step]
+                lab = truth != UNLABELED
+                onehot = np.eye(b.shape[1])[truth[lab]]
+                total += float(((b[lab] - onehot) ** 2).sum())
+                n += int(lab.sum())
+            out[float(w)] = total / max(n, 1)
+        return out
+
+    # ------------------------------------------------------------------ inference
+    def _scaled_log_lik(self, posterior: np.ndarray, log_prior: np.ndarray, weight: float) -> np.ndarray:
+        """``w * (log max(p, floor) - log prior)``, shape (T, K)."""
+        return weight * (np.log(np.maximum(posterior, self.floor)) - log_prior)
+
+    def _propagate(self, dyn: dict, log_lik: np.ndarray, rows: np.ndarray, h: int) -> np.ndarray:
+        """Forecasts from the filtered belief at ``rows``, shape (len(rows), h, K)."""
+        from .inference import forecast_chain, forecast_semimarkov
+
+        beliefs, joint = filter_log_lik(dyn["chain_"], dyn["semimarkov_"], log_lik, keep=rows)
+        if joint is None:
+            return forecast_chain(beliefs[rows], dyn["chain_"].transmat, h)
+        sm = dyn["semimarkov_"]
+        return forecast_semimarkov(joint, sm.hazard, sm.seg_transmat, h)
+
+    def log_likelihood(self, trial) -> np.ndarray:
+        """The tempered scaled log-likelihoods of every row of ``trial``, shape (T, K)."""
+        check_is_fitted(self, "estimator_")
+        return self._scaled_log_lik(self.estimator_.filter_trial(trial), self.log_prior_, self.emission_weight_)
+
+    def filter_trial(self, trial) -> np.ndarray:
+        """Causal beliefs ``p(state_t | rows 0..t)``, shape (T, K)."""
+        return filter_log_lik(self.chain_, self.semimarkov_, self.log_likelihood(trial))
+
+    def filter_joint(self, trial, rows):
+        """Beliefs (T, K) and the joint (state, elapsed) beliefs at ``rows`` (None for the chain)."""
+        return filter_log_lik(self.chain_, self.semimarkov_, self.log_likelihood(trial), keep=np.asarray(rows))
+
+    def _predict_states(self, windows, h) -> StateForecast:
+        return propagate_filter(self, windows, h)
