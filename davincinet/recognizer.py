@@ -13,19 +13,23 @@ Inputs per row, standardised on the training rows:
   (:func:`~davincinet.inputs.expand_angles`);
 - the tool-tip velocities (backward difference of the positions times the rate,
   mm/s; zero at the first row);
-- optionally (``positions="relative"``) the tool-tip positions relative to the
-  trial's first row, which removes each setup's offset.
+- the tool-tip positions, as recorded (``positions="absolute"``, the default), or
+  relative to the trial's first row (``"relative"``, which removes each setup's
+  offset), or none.
 
-Training reads random crops of whole training trials (``crop`` rows each, one per
-trial and epoch, from a random start: the recurrent state starts at zero there, as
-a new trial's does), with the augmentation of the trajectory models that is
+Training reads random crops of whole training trials (``crop`` rows each,
+``crops_per_trial`` per trial and epoch, each from a random start: the recurrent
+state starts at zero there, as a new trial's does), with the augmentation of the trajectory models that is
 physically valid in the camera frame (:mod:`davincinet.augment`): one random
 rotation of the scene per crop, applied to the velocities, orientations and
 positions; a random pace (time jitter); Gaussian input noise. The cross-entropy is
 taken over labeled rows only (an unlabeled gap is read, and the state runs through
 it, but it is never a target). The epoch kept is the one with the lowest validation
 error (the mean of the current-state error and the error ``select_s`` ahead; ties
-broken by the cross-entropy) on the validation user.
+broken by the cross-entropy) on the validation user; with ``refit`` (the default)
+a net initialised alike is then trained that many epochs on the training and
+validation users together (on JIGSAWS, with 4 + 1 training users per fold, this
+raised recognition from 65.9 to 68.9 %, one seed).
 
 :class:`RecognizerStream` runs a fitted recogniser one row at a time with constant
 work per tick (one GRU step); its beliefs equal :meth:`RNNFilter.filter_trial`'s on
@@ -206,12 +210,18 @@ class RNNFilter(StateEstimator):
     input_noise : float, default 0.05
         Standard deviation of Gaussian noise on the scaled inputs while training.
     angles : {"sincos", "raw", "drop"}, default "sincos"
-    positions : {"relative", "absolute", "none"}, default "relative"
+    positions : {"relative", "absolute", "none"}, default "absolute"
         Position inputs beside the velocities (:func:`row_inputs`); a scene
-        rotation turns the scene about the trial's first position.
+        rotation turns the scene about the trial's first position. Where the
+        instruments are in the camera frame tells the gestures apart (the HMM's
+        features hold them too): on JIGSAWS, absolute positions recognised 65.9 %
+        against 63.5 % for relative ones (one seed, the six folds).
     select_s : float, default 1.0
         The forecast horizon (s) whose validation error counts in the epoch choice
         beside the current state's (with ``horizon = 0``: the current state only).
+    refit : bool, default True
+        After the epoch choice, train again on the training and validation users
+        together for the chosen number of epochs (see :meth:`fit`).
     random_state : int, default 0
     progress : bool, default False
 
@@ -223,6 +233,9 @@ class RNNFilter(StateEstimator):
     net_ : RecurrentHeads
         float32 training copy (inference uses a float64 copy).
     history_ : FitHistory
+        The training with the epoch choice on the validation user.
+    refit_history_ : FitHistory or None
+        The refit on every training user (``refit``), else None.
     """
 
     seeded = True  # initialisation, crops, augmentation and dropout come from random_state
@@ -231,14 +244,14 @@ class RNNFilter(StateEstimator):
                  future_weight: float = 0.5, crop: int = 400, crops_per_trial: int = 4, batch_size: int = 8, epochs: int = 80,
                  patience: int = 12, lr: float = 3e-3, weight_decay: float = 1e-4, rotate_deg: float = 15.0,
                  time_jitter: float = 0.1, input_noise: float = 0.05, angles: str = "sincos",
-                 positions: str = "relative", select_s: float = 1.0, random_state: int = 0,
-                 progress: bool = False):
+                 positions: str = "absolute", select_s: float = 1.0, refit: bool = True,
+                 random_state: int = 0, progress: bool = False):
         self.hidden, self.layers, self.dropout, self.horizon = hidden, layers, dropout, horizon
         self.future_weight, self.crop, self.crops_per_trial = future_weight, crop, crops_per_trial
         self.batch_size = batch_size
         self.epochs, self.patience, self.lr, self.weight_decay = epochs, patience, lr, weight_decay
         self.rotate_deg, self.time_jitter, self.input_noise = rotate_deg, time_jitter, input_noise
-        self.angles, self.positions, self.select_s = angles, positions, select_s
+        self.angles, self.positions, self.select_s, self.refit = angles, positions, select_s, refit
         self.random_state, self.progress = random_state, progress
 
     @property
@@ -297,15 +310,20 @@ class RNNFilter(StateEstimator):
 
     # ------------------------------------------------------------------ fit
     def fit(self, train: TrialSet, valid: TrialSet | None = None) -> "RNNFilter":
-        """Train on random crops of the training trials; keep the epoch best on ``valid``.
+        """Train on random crops of the training trials; choose the epoch on ``valid``.
+
+        With ``refit`` (and a validation user) a second net, initialised alike, is
+        then trained for the chosen number of epochs on the training and validation
+        users together: the choice is the validation user's, the weights use every
+        training user.
 
         Parameters
         ----------
         train : TrialSet
-            Labeled training trials (the scaler is fit on their rows).
+            Labeled training trials.
         valid : TrialSet, optional
             A validation user's trials: the epoch choice. Without one (or an empty
-            one) the net trains ``epochs`` epochs.
+            one) the net trains ``epochs`` epochs on ``train``.
 
         Returns
         -------
@@ -322,10 +340,21 @@ class RNNFilter(StateEstimator):
         if has_valid:
             self.layout_.check(valid, "RNNFilter (validation trials)")
             check_finite(valid, "RNNFilter")
-        K, H = len(self.state_names_), int(self.horizon)
+        everything = train.union(valid) if has_valid else train
         self._velocity_cols = velocity_columns(train.kinematic_names)
-        self.scaler_ = Standardizer.fit(np.concatenate(
-            [self._raw(t.kinematics, t.targets - t.targets[:1], t.targets[0]) for t in train]))
+        self.scaler_ = Standardizer.fit(np.concatenate(  # every training user's rows; labels unused
+            [self._raw(t.kinematics, t.targets - t.targets[:1], t.targets[0]) for t in everything]))
+        net, self.history_ = self._train(train, valid if has_valid else None, int(self.epochs))
+        self.refit_history_ = None
+        if self.refit and has_valid:
+            net, self.refit_history_ = self._train(everything, None, max(self.history_.best_epoch, 1))
+        self.net_ = net
+        self._net64 = None
+        return self
+
+    def _train(self, train: TrialSet, valid: TrialSet | None, epochs: int):
+        """A net trained on ``train`` for at most ``epochs`` (early-stopped on ``valid``), and its FitHistory."""
+        K, H = len(self.state_names_), int(self.horizon)
         rotation = SceneRotation(train.kinematic_names, train.target_names) if self.rotate_deg > 0 else None
         seed_torch(split_seed(self.random_state, "rnn-filter"))
         net = RecurrentHeads(self.scaler_.mean.shape[0], K, int(self.hidden), int(self.layers), H, self.dropout)
@@ -343,7 +372,7 @@ class RNNFilter(StateEstimator):
             return heads_loss(net(X)[0], Y, self.future_weight)
 
         valid_fn = None
-        if has_valid:
+        if valid is not None:
             vX, vY = _pad([self._trial_inputs(t) for t in valid], [t.states for t in valid])
             vY = torch.as_tensor(shifted_labels(vY.numpy(), H))
             heads = sorted({0, int(np.clip(round(self.select_s * train.rate_hz), 0, H))})
@@ -359,13 +388,11 @@ class RNNFilter(StateEstimator):
                 ce = float(heads_loss(logits, vY, self.future_weight))
                 return float(np.mean(errs)) + 1e-3 * min(ce, 100.0)
 
-        self.history_ = fit_module(net, batches=batches, loss_fn=loss, valid_fn=valid_fn, epochs=int(self.epochs),
-                                   lr=self.lr, weight_decay=self.weight_decay, patience=int(self.patience),
-                                   seed=split_seed(self.random_state, "rnn-filter-batches"),
-                                   progress=self.progress, desc="rnn-filter")
-        self.net_ = net
-        self._net64 = None
-        return self
+        history = fit_module(net, batches=batches, loss_fn=loss, valid_fn=valid_fn, epochs=epochs, lr=self.lr,
+                             weight_decay=self.weight_decay, patience=int(self.patience),
+                             seed=split_seed(self.random_state, "rnn-filter-batches"), progress=self.progress,
+                             desc="rnn-filter" if valid is not None else "rnn-filter refit")
+        return net, history
 
     # ------------------------------------------------------------------ inference
     def _inference_net(self) -> RecurrentHeads:

@@ -160,3 +160,15 @@ def test_bad_input(fitted, data):
     broken = TrialSet([train[0].replace(kinematics=bad, missing_ok=True)] + list(train)[1:], "b", train.state_names)
     with pytest.raises(ValueError, match=f"{train[0].trial_id}.*kinematics"):
         RNNFilter(**TINY).fit(broken, valid)
+
+
+def test_refit_trains_the_chosen_epochs_on_every_training_user(data):
+    train, valid, test = data
+    model = RNNFilter(**dict(TINY, epochs=3)).fit(train, valid)
+    assert len(model.refit_history_.train_loss) == max(model.history_.best_epoch, 1)
+    assert model.refit_history_.valid_loss == []
+    kept = RNNFilter(**dict(TINY, epochs=3, refit=False)).fit(train, valid)
+    assert kept.refit_history_ is None
+    assert kept.history_.valid_loss == model.history_.valid_loss  # the same epoch choice
+    assert not np.allclose(kept.filter_trial(test[0]), model.filter_trial(test[0]))
+    assert RNNFilter(**TINY).fit(train).refit_history_ is None  # nothing to refit on without a validation user
