@@ -311,3 +311,82 @@ class RoIEncoder(nn.Module):
             Instrument k's hidden states in columns ``k * n_RoI .. (k + 1) * n_RoI - 1``.
         """
         return torch.cat([lstm(emb[:, :, k])[0] for k, lstm in enumerate(self.lstms)], dim=2)
+
+
+class HistoryEncoder(nn.Module):
+    """An LSTM over the state estimator's beliefs of the window (``H_hist``).
+
+    The alternative to reading the beliefs as the state decoder's target series
+    (``ModelConfig.history_input = "encoder"`` or ``"gated"``): their hidden states
+    join the feature tensor Q that the decoder attends over, so the decoder weighs
+    them against the other encoders' features instead of starting from them.
+
+    Parameters
+    ----------
+    n_states : int
+        K, the size of one belief.
+    hidden : int, default 16
+        n_hist.
+    """
+
+    def __init__(self, n_states: int, hidden: int = 16):
+        super().__init__()
+        self.n_states, self.hidden = int(n_states), int(hidden)
+        self.lstm = nn.LSTM(self.n_states, self.hidden, batch_first=True)
+
+    def forward(self, beliefs: torch.Tensor) -> torch.Tensor:
+        """Encode a window of beliefs (state zero at the window's first row).
+
+        Parameters
+        ----------
+        beliefs : Tensor, shape (B, T, K)
+            The estimator's probabilities per row.
+
+        Returns
+        -------
+        Tensor, shape (B, T, n_hist)
+        """
+        if beliefs.shape[2] != self.n_states:
+            raise ValueError(f"HistoryEncoder expects beliefs (B, T, {self.n_states}), got {tuple(beliefs.shape)}")
+        return self.lstm(beliefs)[0]
+
+
+class HistoryGate(nn.Module):
+    """A sigmoid gate per history unit and row, from both paths: ``[q_t; g_t * h_t]``.
+
+    ``g_t = sigmoid(W_g [q_t; h_t] + b_g)`` in (0, 1)^n_hist, so the net can shut
+    the history (g near 0) in the windows where Q is the better guide, and open it
+    where the history helps. Q itself passes unchanged.
+
+    Parameters
+    ----------
+    q_dim : int
+        Feature size of Q (the state decoder's encoders).
+    hist_dim : int
+        n_hist.
+    """
+
+    def __init__(self, q_dim: int, hist_dim: int):
+        super().__init__()
+        self.q_dim, self.hist_dim = int(q_dim), int(hist_dim)
+        self.gate = nn.Linear(self.q_dim + self.hist_dim, self.hist_dim)
+
+    def forward(self, Q: torch.Tensor, H: torch.Tensor, return_gate: bool = False):
+        """The gated feature tensor.
+
+        Parameters
+        ----------
+        Q : Tensor, shape (B, T, q_dim)
+        H : Tensor, shape (B, T, hist_dim)
+        return_gate : bool, default False
+
+        Returns
+        -------
+        Tensor, shape (B, T, q_dim + hist_dim)
+            ``[Q; g * H]``.
+        g : Tensor, shape (B, T, hist_dim)
+            Only with ``return_gate``.
+        """
+        g = torch.sigmoid(self.gate(torch.cat([Q, H], dim=2)))
+        out = torch.cat([Q, g * H], dim=2)
+        return (out, g) if return_gate else out

@@ -5,7 +5,10 @@
 decoder, the encoders it is given), and runs a trajectory decoder and/or a state
 decoder (:class:`~davincinet.decoders.AttentionDecoder`). Which encoders feed which
 decoder is the ablation axis of the paper's Tables II and III; see
-:data:`davincinet.predictors.VARIANTS`.
+:data:`davincinet.predictors.VARIANTS`. The state estimator's belief history reaches
+the state decoder as its target series (``ModelConfig.history_input="target"``, the
+default) or through a history encoder whose states join the state decoder's Q
+(``"encoder"``, ``"gated"``).
 """
 
 from __future__ import annotations
@@ -17,10 +20,13 @@ import torch.nn.functional as F
 from torch import nn
 
 from .decoders import AttentionDecoder
-from .encoders import InputAttentionEncoder, KeypointCNN, RoIEncoder, SceneEncoder
+from .encoders import HistoryEncoder, HistoryGate, InputAttentionEncoder, KeypointCNN, RoIEncoder, SceneEncoder
 
 ENCODERS = ("scene", "roi", "kin")
 """Encoder names in the order their hidden states are stacked into Q."""
+
+HISTORY_INPUTS = ("target", "encoder", "gated")
+"""Ways the state decoder reads the estimator's belief history (``ModelConfig.history_input``)."""
 
 _CASTS = {"int": int, "float": float, "bool": bool}  # by a field's annotation (a string here)
 
@@ -46,8 +52,21 @@ class ModelConfig:
         Encoders the state decoder attends over (``()``: none, the estimator history
         alone); None: no state decoder.
     state_history : bool
-        The state decoder reads the estimator's belief history as its target series
-        (else a constant uniform series that carries no information).
+        The state decoder reads the estimator's belief history (as ``history_input``
+        says); else its target series is a constant uniform series that carries no
+        information.
+    history_input : {"target", "encoder", "gated"}
+        How the state decoder reads the history (with ``state_history``).
+        ``"target"`` (the paper's wiring here): the beliefs are the decoder's target
+        series, read before it is unrolled. ``"encoder"``: an LSTM over the beliefs
+        (:class:`~davincinet.encoders.HistoryEncoder`, ``history_hidden`` units) gives H_hist, appended
+        to the state decoder's Q as one more encoder, and the target series is the
+        uniform one (no ``state_residual``). ``"gated"``: as ``"encoder"``, with
+        H_hist multiplied by a sigmoid gate per unit and row computed from both
+        ``[q_t; h_t]`` (:class:`~davincinet.encoders.HistoryGate`), so that the decoder can shut a history
+        that does not help, window by window.
+    history_hidden : int
+        Hidden size of the history encoder (``"encoder"`` and ``"gated"`` only).
     kin_hidden, scene_hidden, roi_hidden, decoder_hidden : int
         n_kin, n_scene, n_RoI (per instrument), n'.
     scene_in : int
@@ -70,8 +89,9 @@ class ModelConfig:
     dropout : float
         Dropout on the feature tensor Q while training (0: none, as in the paper).
     state_residual : bool
-        With the estimator history, the state logits are the decoder's output plus
-        the log of the last observed belief (the state counterpart of predicting
+        With the estimator history as the target series (``history_input="target"``),
+        the state logits are the decoder's output plus the log of the last observed
+        belief (the state counterpart of predicting
         positions as offsets from the last one): persistence is what an untrained
         decoder predicts, and training learns the departures from it.
     trajectory_cumulative : bool
@@ -89,6 +109,8 @@ class ModelConfig:
     trajectory_inputs: tuple | None = ("scene", "roi", "kin")
     state_inputs: tuple | None = ("scene", "roi", "kin")
     state_history: bool = True
+    history_input: str = "target"
+    history_hidden: int = 16
     kin_hidden: int = 32
     scene_in: int = 0
     scene_dim: int = 1024
@@ -127,8 +149,20 @@ class ModelConfig:
             raise ValueError("the trajectory decoder needs at least one encoder")
         if self.state_inputs == () and not self.state_history:
             raise ValueError("a state decoder with no encoders needs the estimator history")
+        if self.history_input not in HISTORY_INPUTS:
+            raise ValueError(f"history_input must be one of {HISTORY_INPUTS}, got {self.history_input!r}")
+        if self.history_hidden < 1:
+            raise ValueError(f"history_hidden must be >= 1, got {self.history_hidden}")
+        if self.history_input == "gated" and self.state_history and self.state_inputs == ():
+            raise ValueError("history_input='gated' gates the history against Q: the state decoder needs "
+                             "encoders (use 'encoder' for the history alone)")
         if "scene" in self.encoders and self.scene_in <= 0:
             raise ValueError("the scene encoder needs scene_in > 0 (per-frame input size)")
+
+    @property
+    def history_encoder(self) -> bool:
+        """Whether the state decoder reads the history through a :class:`~davincinet.encoders.HistoryEncoder`."""
+        return self.state_inputs is not None and self.state_history and self.history_input != "target"
 
     @property
     def encoders(self) -> tuple:
@@ -195,7 +229,12 @@ class DaVinciNet(nn.Module):
                                                cumulative=c.trajectory_cumulative)
         if c.state_inputs is not None:
             q = sum(sizes[e] for e in c.state_inputs)
-            self.state = AttentionDecoder(q, c.n_states, c.n_states, c.decoder_hidden, feedback="softmax")
+            q_state = q + (c.history_hidden if c.history_encoder else 0)
+            self.state = AttentionDecoder(q_state, c.n_states, c.n_states, c.decoder_hidden, feedback="softmax")
+        if c.history_encoder:  # made last: the other modules draw the same initial weights as with "target"
+            self.history = HistoryEncoder(c.n_states, c.history_hidden)
+            if c.history_input == "gated":
+                self.history_gate = HistoryGate(q, c.history_hidden)
 
     # ------------------------------------------------------------------ pieces
     def embed_scene(self, frames: torch.Tensor) -> torch.Tensor:
@@ -277,7 +316,8 @@ class DaVinciNet(nn.Module):
         batch : dict of Tensor
             ``target_hist`` (B, T, r) scaled positions relative to the last observed
             one; ``state_hist`` (B, T, K) estimator beliefs (when the state decoder
-            reads the history); and the encoder inputs of :meth:`encode`.
+            reads the history: as its target series, or through the history encoder,
+            ``config.history_input``); and the encoder inputs of :meth:`encode`.
         horizon : int
         decoders : tuple of str
             Which of the model's decoders to run.
@@ -298,13 +338,46 @@ class DaVinciNet(nn.Module):
             out["trajectory"] = self.trajectory(self.feature_tensor(H, c.trajectory_inputs),
                                                 batch["target_hist"], horizon, compiled)
         if c.state_inputs is not None and "state" in decoders:
-            if c.state_history:
+            Q = self.feature_tensor(H, c.state_inputs)
+            if c.state_history and not c.history_encoder:
                 hist = batch["state_hist"]
-            else:  # a series that carries no information: the ablation without history
+            else:  # a series that carries no information: no history, or the history read by an encoder
                 ref = batch["target_hist"] if "target_hist" in batch else batch["kin"]
                 hist = ref.new_full((ref.shape[0], c.t_obs, c.n_states), 1.0 / c.n_states)
+            if c.history_encoder:
+                Q = self.history_features(Q, batch["state_hist"])
             # residual: the logits are departures from the last belief, and what is fed back
             # is the forecast distribution itself
-            bias = torch.log(hist[:, -1].clamp_min(1e-6)) if c.state_history and c.state_residual else None
-            out["state"] = self.state(self.feature_tensor(H, c.state_inputs), hist, horizon, compiled, bias)
+            residual = c.state_history and c.state_residual and not c.history_encoder
+            bias = torch.log(hist[:, -1].clamp_min(1e-6)) if residual else None
+            out["state"] = self.state(Q, hist, horizon, compiled, bias)
         return out
+
+    def history_features(self, Q: torch.Tensor | None, beliefs: torch.Tensor,
+                         return_gate: bool = False):
+        """The state decoder's feature tensor with the history encoder's states (``history_input`` not "target").
+
+        Parameters
+        ----------
+        Q : Tensor, shape (B, T, q), or None
+            :meth:`feature_tensor` of the state decoder's encoders (None: none).
+        beliefs : Tensor, shape (B, T, K)
+            The estimator's beliefs over the window.
+        return_gate : bool, default False
+            Also return the gate (``"gated"``; None otherwise).
+
+        Returns
+        -------
+        Tensor, shape (B, T, q + n_hist)
+            ``[Q; H_hist]`` (``"encoder"``) or ``[Q; g * H_hist]`` (``"gated"``);
+            dropout ``config.dropout`` on H_hist while training, as on Q.
+        g : Tensor, shape (B, T, n_hist), or None
+            Only with ``return_gate``.
+        """
+        Hh = F.dropout(self.history(beliefs), self.config.dropout, self.training)
+        g = None
+        if self.config.history_input == "gated":
+            out, g = self.history_gate(Q, Hh, return_gate=True)
+        else:
+            out = Hh if Q is None else torch.cat([Q, Hh], dim=2)
+        return (out, g) if return_gate else out

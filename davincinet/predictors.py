@@ -11,8 +11,13 @@ kin        H_kin                                  H_kin                         
 scene      H_scene, H_kin                         (none)
 full       Q = H_scene, H_RoI, H_kin              Q                                     Fusion-KVE/KV
 state-q    (none)                                 Q                                     (none)
+state-qh   (none)                                 Q                                     Fusion-KVE/KV
 state-est  (none)                                 (nothing)                             Fusion-KVE/KV
 ========== ===================================== ===================================== ===============
+
+``state-qh`` is the full model's state path trained alone (no trajectory decoder sharing
+its encoders): with ``state-q`` and ``state-est`` it separates what Q and the history
+each bring to the state forecast.
 
 The state decoder's historic state sequence is always the causal estimator's belief
 (:class:`~davincinet.fusion.FusionKVE`), never the labels. On the training users
@@ -51,7 +56,7 @@ from .fusion import FusionKVE
 from .inputs import (EULER_NAME, InputLayout, RowTable, Standardizer, check_finite, concat_rows,
                      displacement_scale, expand_angles, step_scale, trial_offsets)
 from .encoders import KeypointCNN
-from .model import DaVinciNet, ModelConfig
+from .model import HISTORY_INPUTS, DaVinciNet, ModelConfig
 from .training import (LOGVAR_RANGE, chunked_batches, fit_module, limit_threads, seed_torch, split_seed,
                        state_loss, trajectory_loss)
 
@@ -95,6 +100,7 @@ VARIANTS = {
     "scene": Variant(("scene", "kin"), None, False, None),
     "full": Variant(("scene", "roi", "kin"), ("scene", "roi", "kin"), True, KVE),
     "state-q": Variant(None, ("scene", "roi", "kin"), False, None),
+    "state-qh": Variant(None, ("scene", "roi", "kin"), True, KVE),
     "state-est": Variant(None, (), True, KVE),
 }
 SCENE_INPUTS = ("features", "frames", "keypoints")
@@ -102,6 +108,32 @@ KEYPOINTS_IMAGE_SIZE = 64
 SHRINK_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
 """Scales of the decoder's correction that ``shrink`` chooses from on the validation user."""
 _MC = ModelConfig  # the model's fields: the defaults of the parameters of the same names
+
+
+def mix_beliefs(beliefs: torch.Tensor, noise: float, rng: np.random.Generator) -> torch.Tensor:
+    """Training beliefs mixed with a random distribution (``history_noise``).
+
+    Parameters
+    ----------
+    beliefs : Tensor, shape (B, T, K)
+        The estimator's beliefs of one training batch.
+    noise : float
+        Largest mixing weight; ``beliefs`` is returned unchanged when it is not > 0.
+    rng : numpy.random.Generator
+        Its own stream: one uniform weight and one Dirichlet(1, ..., 1) draw per window.
+
+    Returns
+    -------
+    Tensor, shape (B, T, K)
+        ``(1 - a) b_t + a u`` per window (a in [0, noise], u the same for every row of
+        the window), still distributions; dtype and device of ``beliefs``.
+    """
+    if not noise > 0:
+        return beliefs
+    B, _, K = beliefs.shape
+    a = torch.as_tensor(rng.uniform(0.0, noise, (B, 1, 1)), dtype=beliefs.dtype, device=beliefs.device)
+    u = torch.as_tensor(rng.dirichlet(np.ones(K), B)[:, None, :], dtype=beliefs.dtype, device=beliefs.device)
+    return (1.0 - a) * beliefs + a * u
 
 
 def _zero_correction(model: DaVinciNet) -> None:
@@ -124,7 +156,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
 
     Parameters
     ----------
-    variant : {"kin", "scene", "full", "state-q", "state-est"}, default "full"
+    variant : {"kin", "scene", "full", "state-q", "state-qh", "state-est"}, default "full"
     t_obs : int, default 20
         Observed steps per window (the model is built for this length; longer
         windows are cut to their last ``t_obs`` rows).
@@ -176,6 +208,24 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
     state_residual : bool, default True
         State logits = decoder output + log(last estimator belief) (see
         :class:`~davincinet.model.ModelConfig`); False: the decoder output alone.
+        Only with ``history_input="target"``.
+    history_input : {"target", "encoder", "gated"}, default "target"
+        How the state decoder reads the estimator's beliefs over the window (variants
+        with a history; see :class:`~davincinet.model.ModelConfig`): as its target
+        series (the paper's wiring here, what every preset uses); through an LSTM
+        of ``history_hidden`` units whose states join Q (``"encoder"``); or the same
+        with a learned sigmoid gate per unit and row, computed from Q and the
+        history's states, on the history's part (``"gated"``; needs a variant
+        whose state decoder has encoders).
+    history_hidden : int, default 16
+        Hidden size of that LSTM (``"encoder"`` and ``"gated"``).
+    history_noise : float in [0, 1], default 0.0
+        Training augmentation of the beliefs the state decoder reads: each training
+        window's beliefs become ``(1 - a) b_t + a u``, with ``a`` drawn uniformly
+        in [0, history_noise] and ``u`` a random distribution (Dirichlet(1, ..., 1)),
+        both once per window, so the decoder learns from beliefs that are off as a
+        held-out user's can be. Validation and prediction read the beliefs as they
+        are; the draws come from their own stream of ``random_state``.
     trajectory_series : {"offsets", "increments"}, default "offsets"
         The trajectory decoder's target series: the positions relative to the last
         observed one divided by ``pos_scale_``, each decoder output being added to
@@ -266,7 +316,9 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
                  vision_dropout: float = _MC.vision_dropout,
                  input_noise: float = 0.0, state_weight: float = 1.0, trajectory_norm: str = "l2",
                  step_weighting: str = "balanced",
-                 state_residual: bool = _MC.state_residual, trajectory_series: str = "offsets",
+                 state_residual: bool = _MC.state_residual, history_input: str = _MC.history_input,
+                 history_hidden: int = _MC.history_hidden, history_noise: float = 0.0,
+                 trajectory_series: str = "offsets",
                  angles: str = "sincos", base=None, select_s: float | None = None, rotate_deg: float = 0.0,
                  time_jitter: float = 0.0,
                  ensemble: int = 1, shrink: bool = False,
@@ -298,6 +350,9 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         self.trajectory_norm = trajectory_norm
         self.step_weighting = step_weighting
         self.state_residual = state_residual
+        self.history_input = history_input
+        self.history_hidden = history_hidden
+        self.history_noise = history_noise
         self.trajectory_series = trajectory_series
         self.angles = angles
         self.base = base
@@ -372,6 +427,15 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
                 raise ValueError(f"{name} must be a whole number >= 1, got {v!r}")
         if self.state_weight < 0:
             raise ValueError(f"state_weight must be >= 0, got {self.state_weight}")
+        if self.history_input not in HISTORY_INPUTS:
+            raise ValueError(f"history_input must be one of {HISTORY_INPUTS}, got {self.history_input!r}")
+        if int(self.history_hidden) != self.history_hidden or self.history_hidden < 1:
+            raise ValueError(f"history_hidden must be a whole number >= 1, got {self.history_hidden!r}")
+        if not isinstance(self.history_noise, (int, float)) or not 0 <= self.history_noise <= 1:
+            raise ValueError(f"history_noise must be in [0, 1], got {self.history_noise!r}")
+        if self.history_input == "gated" and self._variant().history and self._variant().state == ():
+            raise ValueError(f"history_input='gated' gates the history against Q, and variant {self.variant!r} "
+                             f"has no encoders on its state decoder; use 'encoder'")
         if self.trajectory_series not in ("increments", "offsets"):
             raise ValueError(f"trajectory_series must be 'increments' or 'offsets', got {self.trajectory_series!r}")
         if self.trajectory_norm not in ("l2", "l1"):
@@ -734,6 +798,8 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
             _zero_correction(model)
         H, bs, f32 = int(self.horizon), int(self.batch_size), torch.float32
         noise = float(self.input_noise)
+        belief_noise = float(self.history_noise)
+        belief_rng = np.random.default_rng(split_seed(self.random_state, "history-noise", *tag))
 
         def with_base(b, base, idx):
             if base is not None:
@@ -754,6 +820,8 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
                 if self.rotation_ is not None:
                     self._rotate(b, train_tab, idx, rng)
                 b["kin"] = add_input_noise(b["kin"], noise, rng)
+                if "state_hist" in b:
+                    b["state_hist"] = mix_beliefs(b["state_hist"], belief_noise, belief_rng)
                 yield b
 
         def loss_fn(batch):

@@ -51,6 +51,15 @@ def ensemble_model(data, cache):
                                select_s=0.3, rotate_deg=10.0, ensemble=2, shrink="per-step", **TINY).fit(train, valid)
 
 
+@pytest.fixture(scope="module")
+def history_model(data, cache):
+    """The state decoder reading the history through its gated encoder, trained on noised beliefs."""
+    train, valid, _ = data
+    est = FusionKVE(modalities=("kinematics", "events"), epochs=2, hidden=8, levels=2, cache_dir=cache)
+    return DaVinciNetPredictor(variant="kin", estimator=est, cache_dir=cache, history_input="gated",
+                               history_noise=0.5, history_hidden=6, **TINY).fit(train, valid)
+
+
 def _forecasts(pred, windows):
     out = []
     if "trajectory" in pred.tasks:
@@ -61,7 +70,7 @@ def _forecasts(pred, windows):
     return out
 
 
-@pytest.mark.parametrize("which", ["kin_model", "full_model", "ensemble_model"])
+@pytest.mark.parametrize("which", ["kin_model", "full_model", "ensemble_model", "history_model"])
 def test_checkpoint_round_trip_is_exact(which, data, tmp_path, request):
     pred = request.getfixturevalue(which)
     path = save_checkpoint(pred, tmp_path / "model.pt")
@@ -146,6 +155,11 @@ def test_online_full_model_equals_batch(full_model, data):
 def test_online_base_filter_and_ensemble_equal_batch(ensemble_model, data):
     # the Kalman base runs inside the tick, and the two members are averaged as in batch
     _stream_vs_batch(ensemble_model, data[2][0], atol=1e-9)
+
+
+def test_online_history_encoder_equals_batch(history_model, data):
+    # the beliefs the tick keeps go through the history encoder and its gate as in batch
+    _stream_vs_batch(history_model, data[2][0], atol=1e-9)
 
 
 def test_online_float32_is_close(kin_model, data):
