@@ -258,6 +258,52 @@ def base_window_mean(base, pos: np.ndarray, horizon: int) -> np.ndarray:
                      f"got {type(base).__name__}")
 
 
+def crossfit_beliefs(estimator, train: TrialSet, valid: TrialSet | None, n_splits: int, adopt=None) -> list:
+    """Out-of-fold beliefs of a fitted estimator for its training trials, a list of (T, K) arrays.
+
+    The training users are split into ``n_splits`` groups; each group's beliefs come
+    from a clone of ``estimator`` (its hyperparameters, a seed of its own) fit on the
+    other groups, so a model trained on them sees beliefs as noisy as on a new user.
+    ``n_splits < 2`` (or fewer users) returns the estimator's in-sample beliefs.
+
+    Parameters
+    ----------
+    estimator : StateEstimator
+        Fitted, with ``filter_trials(trials)`` and a ``random_state`` parameter.
+    train : TrialSet
+        The training users it was fit on.
+    valid : TrialSet or None
+        The validation user each clone early-stops on (as the estimator did).
+    n_splits : int
+        Groups of users (at most one per user).
+    adopt : callable, optional
+        ``adopt(clone)`` after each clone's fit (e.g. to give it the estimator's fusion weights).
+
+    Returns
+    -------
+    list of ndarray, each of shape (T, K)
+        One per trial of ``train``, in its order.
+    """
+    from sklearn.base import clone
+
+    users = train.users()
+    if n_splits < 2 or len(users) < 2:
+        return estimator.filter_trials(train)
+    groups = np.array_split(np.array(users), min(int(n_splits), len(users)))
+    quiet = {"progress": False} if "progress" in estimator.get_params(deep=False) else {}
+    by_id = {}
+    for g, members in enumerate(groups):
+        inner = clone(estimator).set_params(random_state=split_seed(estimator.random_state, "crossfit", str(g)),
+                                            **quiet)
+        inner.fit(train.select(exclude=list(members)), valid)
+        if adopt is not None:
+            adopt(inner)
+        held = train.select(users=list(members))
+        for t, b in zip(held, inner.filter_trials(held)):
+            by_id[t.trial_id] = b
+    return [by_id[t.trial_id] for t in train]
+
+
 def add_input_noise(x: torch.Tensor, noise: float, rng: np.random.Generator) -> torch.Tensor:
     """``x`` plus Gaussian noise of standard deviation ``noise`` (training augmentation).
 

@@ -29,7 +29,6 @@ import itertools
 
 import numpy as np
 import torch
-from sklearn.base import clone
 from sklearn.utils.validation import check_is_fitted
 from torch import nn
 
@@ -37,7 +36,8 @@ from dvbase.data import TrialSet
 from dvbase.data.trial import UNLABELED
 from dvbase.forecast import StateEstimator
 
-from .base import SHARED, TorchPredictor, add_input_noise, check_video, float64_copy, resolve_memory
+from .base import (SHARED, TorchPredictor, add_input_noise, check_video, crossfit_beliefs, float64_copy,
+                   resolve_memory)
 from .inputs import InputLayout, Standardizer, check_finite, expand_angles
 from .tcn import CausalTCN
 from .training import FitHistory, fit_module, limit_threads, seed_torch, shuffled_batches, split_seed
@@ -428,17 +428,8 @@ class FusionKVE(TorchPredictor, StateEstimator):
             One per trial of ``train``, in its order.
         """
         check_is_fitted(self)
-        users = train.users()
-        if n_splits < 2 or len(users) < 2:
-            return self.filter_trials(train)
-        groups = np.array_split(np.array(users), min(int(n_splits), len(users)))
-        by_id = {}
-        for g, members in enumerate(groups):
-            inner = clone(self).set_params(random_state=split_seed(self.random_state, "crossfit", str(g)),
-                                           progress=False)
-            inner.fit(train.select(exclude=list(members)), valid)
+
+        def adopt(inner):
             inner.weights_ = self.weights_
-            held = train.select(users=list(members))
-            for t, b in zip(held, inner.filter_trials(held)):
-                by_id[t.trial_id] = b
-        return [by_id[t.trial_id] for t in train]
+
+        return crossfit_beliefs(self, train, valid, n_splits, adopt)

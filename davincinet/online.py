@@ -10,7 +10,8 @@ forecasts made at that tick. What it keeps between ticks:
   features or the trained backbone, projected to m), the RoI crop embeddings of
   the two instruments (the tracker itself runs incrementally, with its state);
 - the state estimator's streaming state (:class:`OnlineEstimator`: for every
-  causal convolution of each modality's TCN, the inputs it still needs) and its
+  causal convolution of each modality's TCN, the inputs it still needs; for an
+  :class:`~davincinet.recognizer.RNNFilter` estimator, its GRU state) and its
   belief history.
 
 With a ``base`` (the classical forecast the trajectory decoder corrects), the base
@@ -38,6 +39,7 @@ from .base import base_window_mean
 from .fusion import FusionKVE
 from .inputs import expand_angles
 from .predictors import DaVinciNetPredictor
+from .recognizer import RecognizerStream, RNNFilter
 from .tcn import TCNStream
 from .training import seed_torch, split_seed
 
@@ -238,6 +240,48 @@ class OnlineEstimator:
         return np.tensordot(est.weights_, np.stack(probs), axes=1)
 
 
+class _OnlineRecognizer:
+    """An :class:`~davincinet.recognizer.RNNFilter` estimator in :class:`OnlineEstimator`'s place.
+
+    One GRU step per tick (:class:`~davincinet.recognizer.RecognizerStream`); it reads
+    no frame and no event.
+    """
+
+    vision = None
+
+    def __init__(self, estimator: RNNFilter, dtype: str = "float64"):
+        self.stream = RecognizerStream(estimator, dtype)
+
+    def reset(self) -> None:
+        """Forget every row: the next :meth:`step` is row 0 of a new recording."""
+        self.stream.reset()
+
+    def step(self, kinematics, targets, frame=None, events=None, vision_features=None) -> np.ndarray:
+        """Belief (K,) at this row, from this and earlier rows."""
+        return self.stream.step(kinematics, targets)[0]
+
+
+def online_estimator(estimator, dtype: str = "float64"):
+    """The streaming form of a fitted state estimator: :class:`OnlineEstimator` or a recogniser's stream.
+
+    Parameters
+    ----------
+    estimator : FusionKVE or RNNFilter
+        Fitted.
+    dtype : {"float64", "float32"}, default "float64"
+
+    Raises
+    ------
+    TypeError
+        An estimator of another kind (it has no streaming form).
+    """
+    if isinstance(estimator, RNNFilter):
+        return _OnlineRecognizer(estimator, dtype)
+    if isinstance(estimator, FusionKVE):
+        return OnlineEstimator(estimator, dtype)
+    raise TypeError(f"OnlinePredictor streams a FusionKVE or RNNFilter estimator, not {type(estimator).__name__}")
+
+
 class OnlinePredictor:
     """Streaming daVinciNet: :meth:`step` per tick, forecasts once ``t_obs`` rows are in.
 
@@ -279,7 +323,7 @@ class OnlinePredictor:
         elif "scene" in enc:
             self.scene_size = int(predictor._scene_key.split("@")[1])
         self.uses_scene, self.uses_roi = "scene" in enc, "roi" in enc
-        self.estimator = None if predictor.estimator_ is None else OnlineEstimator(predictor.estimator_, dtype)
+        self.estimator = None if predictor.estimator_ is None else online_estimator(predictor.estimator_, dtype)
         self.reset()
 
     @property

@@ -281,11 +281,13 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         Build each training batch from runs of this many consecutive windows
         (which share frames, so a backbone trained end to end embeds fewer of them);
         1 draws windows independently.
-    estimator : FusionKVE, optional
-        The state estimator's hyperparameters (cloned in ``fit``, where it takes this
-        predictor's ``random_state``, ``device``, ``backbone``, ``image_size``,
-        ``backbone_weights``, ``angles``, ``cache_dir`` and ``memory``); by default a
-        FusionKVE with the variant's modalities.
+    estimator : FusionKVE or RNNFilter, optional
+        The state estimator's hyperparameters (cloned in ``fit``, where it takes those
+        of this predictor's ``random_state``, ``device``, ``backbone``, ``image_size``,
+        ``backbone_weights``, ``angles``, ``cache_dir`` and ``memory`` it has); by
+        default a FusionKVE with the variant's modalities. Any causal estimator with
+        ``filter_trials`` and ``crossfit_beliefs`` works in batch; the online predictor
+        streams a FusionKVE or a :class:`~davincinet.recognizer.RNNFilter`.
     estimator_crossfit : int, default 2
         Groups of training users for the out-of-fold beliefs the state decoder
         trains on (0 or 1: in-sample beliefs).
@@ -402,7 +404,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         """
         v = self._variant()
         est = self._estimator_template()
-        return bool(v.encoders & {"scene", "roi"}) or (est is not None and "vision" in est.modalities)
+        return bool(v.encoders & {"scene", "roi"}) or (est is not None and "vision" in getattr(est, "modalities", ()))
 
     def _estimator_template(self):
         v = self._variant()
@@ -721,8 +723,11 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         self.estimator_ = None
         tmpl = self._estimator_template()
         if tmpl is not None:
-            est = clone(tmpl).set_params(random_state=self.random_state, device=self.device,
-                                         **self._shared_estimator_params())
+            # what the estimator takes of this predictor's settings (a FusionKVE all of them;
+            # another StateEstimator, such as an RNNFilter, those it has)
+            shared = {"random_state": self.random_state, "device": self.device, **self._shared_estimator_params()}
+            has = tmpl.get_params(deep=False)
+            est = clone(tmpl).set_params(**{k: v for k, v in shared.items() if k in has})
             est.fit(train, valid)
             self.estimator_ = est
             train_beliefs = est.crossfit_beliefs(train, valid, int(self.estimator_crossfit))

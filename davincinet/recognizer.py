@@ -48,7 +48,7 @@ from dvbase.data.trial import UNLABELED
 from dvbase.forecast import ESTIMATE, STATE, StateEstimator, StateForecast
 
 from .augment import SceneRotation, interpolate_rows, random_rotations, velocity_columns
-from .base import add_input_noise, float64_copy
+from .base import add_input_noise, crossfit_beliefs, float64_copy
 from .inputs import EULER_NAME, InputLayout, Standardizer, check_finite, expand_angles
 from .training import fit_module, limit_threads, seed_torch, split_seed
 
@@ -425,6 +425,28 @@ class RNNFilter(StateEstimator):
     def filter_trial(self, trial) -> np.ndarray:
         """Causal beliefs ``p(state_t | rows 0..t)``, shape (T, K)."""
         return self.trial_probs(trial)[:, 0]
+
+    def filter_trials(self, trials: TrialSet) -> list:
+        """:meth:`filter_trial` of every trial, a list of (T, K) arrays."""
+        return [self.filter_trial(t) for t in trials]
+
+    def crossfit_beliefs(self, train: TrialSet, valid: TrialSet | None, n_splits: int) -> list:
+        """Out-of-fold beliefs for the training trials (:func:`davincinet.base.crossfit_beliefs`).
+
+        What daVinciNet's state decoder trains on when this is its estimator.
+
+        Parameters
+        ----------
+        train : TrialSet
+        valid : TrialSet or None
+        n_splits : int
+
+        Returns
+        -------
+        list of ndarray, each of shape (T, K)
+        """
+        check_is_fitted(self, "net_")
+        return crossfit_beliefs(self, train, valid, n_splits)
 
     def _predict_states(self, windows, horizon) -> StateForecast:
         if horizon > int(self.horizon):

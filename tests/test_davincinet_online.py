@@ -10,6 +10,7 @@ from davincinet.checkpoint import CheckpointError, load_checkpoint, save_checkpo
 from davincinet.fusion import FusionKVE
 from davincinet.online import OnlineEstimator, OnlinePredictor
 from davincinet.predictors import DaVinciNetPredictor
+from davincinet.recognizer import RNNFilter
 
 TINY = dict(kin_hidden=8, scene_hidden=8, roi_hidden=8, decoder_hidden=12, scene_dim=16, roi_features=8,
             epochs=1, batch_size=32, t_obs=10, horizon=5, train_stride=3, valid_stride=3, progress=False)
@@ -58,6 +59,14 @@ def history_model(data, cache):
     est = FusionKVE(modalities=("kinematics", "events"), epochs=2, hidden=8, levels=2, cache_dir=cache)
     return DaVinciNetPredictor(variant="kin", estimator=est, cache_dir=cache, history_input="gated",
                                history_noise=0.5, history_hidden=6, **TINY).fit(train, valid)
+
+
+@pytest.fixture(scope="module")
+def recognizer_model(data, cache):
+    """davincinet-kin whose history comes from the whole-history recogniser (rnn-filter)."""
+    train, valid, _ = data
+    est = RNNFilter(hidden=8, epochs=2, crop=40, crops_per_trial=1, batch_size=4, horizon=0)
+    return DaVinciNetPredictor(variant="kin", estimator=est, cache_dir=cache, **TINY).fit(train, valid)
 
 
 def _forecasts(pred, windows):
@@ -160,6 +169,16 @@ def test_online_base_filter_and_ensemble_equal_batch(ensemble_model, data):
 def test_online_history_encoder_equals_batch(history_model, data):
     # the beliefs the tick keeps go through the history encoder and its gate as in batch
     _stream_vs_batch(history_model, data[2][0], atol=1e-9)
+
+
+def test_online_streams_a_whole_history_recogniser(recognizer_model, data, tmp_path):
+    # the estimator's GRU steps once per tick; beliefs and forecasts are the batch ones
+    assert isinstance(recognizer_model.estimator_, RNNFilter) and not recognizer_model.needs_video
+    online = _stream_vs_batch(recognizer_model, data[2][0], atol=1e-9)
+    assert not online.needs_frames
+    with pytest.raises(TypeError, match="cannot store an estimator of type RNNFilter"):
+        save_checkpoint(recognizer_model, tmp_path / "rnn.pt")
+    assert not (tmp_path / "rnn.pt").exists()
 
 
 def test_online_float32_is_close(kin_model, data):
