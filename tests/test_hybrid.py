@@ -123,3 +123,47 @@ def test_bad_estimators_and_parameters(data):
 
 class OracleEstimator(PriorEstimator):
     oracle = True
+
+
+def test_gaussian_hmm_emissions_are_added_to_the_scaled_likelihood(data):
+    train, valid, test = data
+    alone = HybridHSMM(estimator=HMMFilter(), emission_weight=0.5).fit(train, valid)
+    both = HybridHSMM(estimator=HMMFilter(), emission_weight=0.5, hmm=HMMFilter(duration="geometric")).fit(train, valid)
+    trial = test[0]
+    assert alone.hmm_ is None and both.hmm_.emission_weight_ in HMMFilter().weight_grid
+    np.testing.assert_allclose(both.log_likelihood(trial),
+                               alone.log_likelihood(trial) + both.hmm_.log_likelihood(trial), atol=1e-12)
+    auto = HybridHSMM(estimator=HMMFilter(), weight_grid=(0.1, 1.0), hmm=HMMFilter()).fit(train, valid)
+    assert set(auto.validation_scores_) == {0.1, 1.0}
+
+
+def test_posterior_filter_of_one_hot_labels_is_the_point_joint():
+    from dvbase.markov.inference import point_joint, semimarkov_posterior_filter
+    from dvbase.markov.sequences import current_and_elapsed
+
+    rng = np.random.default_rng(0)
+    K, D = 3, 12
+    hazard = rng.uniform(0.05, 0.5, (K, D))
+    B = rng.uniform(size=(K, K)) * (1 - np.eye(K))
+    B /= B.sum(axis=1, keepdims=True)
+    labels = np.array([0] * 4 + [2] * 7 + [1] * 3 + [0] * 5)
+    rows = np.arange(len(labels))
+    joint = semimarkov_posterior_filter(np.eye(K)[labels], hazard, B, rows)
+    state, elapsed = current_and_elapsed(labels)
+    np.testing.assert_allclose(joint, point_joint(state, elapsed, K, D), atol=1e-12)
+
+
+def test_posterior_belief_keeps_the_recogniser_and_forecasts_with_the_durations(data):
+    train, valid, test = data
+    model = HybridHSMM(estimator=HMMFilter(), belief="posterior").fit(train, valid)
+    trial = test[0]
+    np.testing.assert_allclose(model.filter_trial(trial), model.estimator_.filter_trial(trial), atol=1e-12)
+    _, joint = model.filter_joint(trial, [5, 40])
+    np.testing.assert_allclose(joint.sum(axis=2), model.estimator_.filter_trial(trial)[[5, 40]], atol=1e-12)
+    assert model.emission_weight_ is None
+    w = make_windows(test, t_obs=10, horizon=5)
+    assert np.allclose(model.predict_states(w, 5).probs.sum(axis=2), 1.0)
+    with pytest.raises(ValueError, match="no likelihood"):
+        model.log_likelihood(trial)
+    with pytest.raises(ValueError, match="belief='posterior' needs"):
+        HybridHSMM(belief="posterior", hmm=HMMFilter()).fit(train, valid)

@@ -28,7 +28,7 @@ register(MethodSpec(
     "the gru net trained on the residual of kf-singer's forecast (starts as the filter)",
     presets={"quick": dict(QUICK, base="kf-singer"), "paper": dict(PAPER, base="kf-singer")}))
 
-RNN_QUICK = dict(hidden=32, epochs=6, patience=3, crops_per_trial=2, progress=False)
+RNN_QUICK = dict(hidden=32, epochs=5, patience=3, crops_per_trial=2, refit=False, progress=False)
 register(MethodSpec(
     "rnn-filter", RNNFilter,
     "causal whole-history GRU from the trial's first row: the current state and the state 1..H rows ahead",

@@ -19,6 +19,17 @@ accuracy now, the duration model the shape of the next seconds.
 A recurrent recogniser's posterior already reads the whole past, so successive rows'
 scaled likelihoods are far from independent; the weight w < 1 tempers them (as
 ``emission_weight`` does for the Gaussian HMM) and is chosen on the validation user.
+
+With ``belief="posterior"`` the recogniser's posterior is not treated as evidence
+at all: it *is* the state marginal of every row, and the duration model only carries
+the time spent in each state from row to row
+(:func:`~dvbase.markov.inference.semimarkov_posterior_filter`), so recognition is
+the recogniser's and the forecast the duration model's from there.
+
+With ``hmm`` (an :class:`~dvbase.markov.hmm.HMMFilter`) the Gaussian HMM's tempered
+emission log-likelihood of each row is added to the scaled likelihood: two
+recognisers that make different errors, combined as a product of experts inside
+one duration-aware filter.
 """
 
 from __future__ import annotations
@@ -31,11 +42,13 @@ from ..data.trial import UNLABELED
 from ..forecast import ESTIMATE, STATE, StateEstimator, StateForecast
 from .chain import MarkovChain
 from .hmm import DURATIONS, HMMFilter, _held_out_user, filter_log_lik
+from .inference import semimarkov_posterior_filter
 from .predictors import propagate_filter
 from .semimarkov import SemiMarkovChain
 from .sequences import check_vocabulary
 
 SELECT_BY = ("forecast", "brier")
+BELIEFS = ("likelihood", "posterior")
 
 
 class HybridHSMM(StateEstimator):
@@ -52,6 +65,11 @@ class HybridHSMM(StateEstimator):
         Dynamics of the filter and the forecast: the explicit-duration chain, or
         the first-order chain.
     duration_family : {"negbin", "empirical"}, default "negbin"
+    belief : {"likelihood", "posterior"}, default "likelihood"
+        The recogniser's posterior as a tempered scaled likelihood filtered by the
+        duration model, or as the state marginal itself, the duration model carrying
+        only the elapsed time (``duration="semi-markov"`` only; ``emission_weight``
+        and ``hmm`` do not apply).
     alpha : float, default 0.1
         Dirichlet pseudo-count of the transition counts.
     emission_weight : float or "auto", default "auto"
@@ -66,6 +84,11 @@ class HybridHSMM(StateEstimator):
     floor : float, default 1e-4
         Smallest posterior probability used (a recogniser's near-zero probability
         would otherwise veto a state for good).
+    hmm : HMMFilter, optional
+        A Gaussian HMM whose tempered emission log-likelihoods are added (fit on the
+        training users with its own emission-weight choice; for the choice of w, a
+        copy with that weight fit on ``train`` alone scores the validation user).
+        None: the recogniser alone.
     random_state : int, default 0
 
     Attributes
@@ -76,7 +99,9 @@ class HybridHSMM(StateEstimator):
     semimarkov_ : SemiMarkovChain or None
     log_prior_ : ndarray, shape (K,)
         Log label frequencies of the training users (add-one smoothed).
-    emission_weight_ : float
+    hmm_ : HMMFilter or None
+    emission_weight_ : float or None
+        None with ``belief="posterior"``.
     validation_scores_ : dict of float to float
         The ``select_by`` score per candidate weight (``"auto"`` only).
     """
@@ -84,17 +109,20 @@ class HybridHSMM(StateEstimator):
     tasks = (STATE, ESTIMATE)
 
     def __init__(self, estimator=None, duration: str = "semi-markov", duration_family: str = "negbin",
-                 alpha: float = 0.1, emission_weight="auto", weight_grid: tuple = (0.03, 0.1, 0.2, 0.3, 0.5, 1.0),
-                 select_by: str = "forecast", select_s: float = 1.0, floor: float = 1e-4, random_state: int = 0):
+                 belief: str = "likelihood", alpha: float = 0.1, emission_weight="auto", weight_grid: tuple = (0.03, 0.1, 0.2, 0.3, 0.5, 1.0),
+                 select_by: str = "forecast", select_s: float = 1.0, floor: float = 1e-4, hmm=None,
+                 random_state: int = 0):
         self.estimator = estimator
         self.duration = duration
         self.duration_family = duration_family
+        self.belief = belief
         self.alpha = alpha
         self.emission_weight = emission_weight
         self.weight_grid = weight_grid
         self.select_by = select_by
         self.select_s = select_s
         self.floor = floor
+        self.hmm = hmm
         self.random_state = random_state
 
     @property
@@ -120,6 +148,11 @@ class HybridHSMM(StateEstimator):
     def _check_params(self):
         if self.duration not in DURATIONS:
             raise ValueError(f"HybridHSMM: duration must be one of {DURATIONS}, got {self.duration!r}")
+        if self.belief not in BELIEFS:
+            raise ValueError(f"HybridHSMM: belief must be one of {BELIEFS}, got {self.belief!r}")
+        if self.belief == "posterior" and (self.duration != "semi-markov" or self.hmm is not None):
+            raise ValueError("HybridHSMM: belief='posterior' needs duration='semi-markov' and no hmm (the "
+                             "posterior is the state marginal; there is no likelihood to add to)")
         if self.select_by not in SELECT_BY:
             raise ValueError(f"HybridHSMM: select_by must be one of {SELECT_BY}, got {self.select_by!r}")
         if not 0 < self.floor < 1:
@@ -161,15 +194,18 @@ class HybridHSMM(StateEstimator):
             everything = train.union(valid)
         self.state_names_ = tuple(train.state_names)
         self.estimator_ = self._new_estimator().fit(train, valid if has_valid else None)
-        if self.emission_weight == "auto":
+        self.hmm_ = None if self.hmm is None else clone(self.hmm).fit(train, valid if has_valid else None)
+        if self.belief == "posterior":
+            weight = None
+        elif self.emission_weight == "auto":
             if has_valid:
-                sel, sel_valid = self, valid
-                sel_dyn = self._dynamics(train)
+                est, sel_train, sel_valid = self.estimator_, train, valid
             else:  # choose on a held-out training user, with a recogniser that never saw it
                 sel_train, sel_valid = _held_out_user(train, self.random_state)
-                sel = self._new_estimator().fit(sel_train)
-                sel_dyn = self._dynamics(sel_train)
-            est = self.estimator_ if sel is self else sel
+                est = self._new_estimator().fit(sel_train)
+            sel_dyn = self._dynamics(sel_train)
+            if self.hmm_ is not None:  # the HMM with its chosen weight, fit without the scored user
+                sel_dyn["hmm_"] = clone(self.hmm).set_params(emission_weight=self.hmm_.emission_weight_).fit(sel_train)
             self.validation_scores_ = self._validation_scores(est, sel_dyn, sel_valid)
             weight = min(self.validation_scores_, key=self.validation_scores_.get)
         else:
@@ -188,6 +224,8 @@ class HybridHSMM(StateEstimator):
             total, n = 0.0, 0
             for t, post in zip(trials, posts):
                 ll = self._scaled_log_lik(post, dyn["log_prior_"], float(w))
+                if dyn.get("hmm_") is not None:
+                    ll = ll + dyn["hmm_"].log_likelihood(t)
                 if self.select_by == "brier":
                     b, truth = filter_log_lik(dyn["chain_"], dyn["semimarkov_"], ll), t.states
                 else:
@@ -219,16 +257,27 @@ class HybridHSMM(StateEstimator):
         return forecast_semimarkov(joint, sm.hazard, sm.seg_transmat, h)
 
     def log_likelihood(self, trial) -> np.ndarray:
-        """The tempered scaled log-likelihoods of every row of ``trial``, shape (T, K)."""
+        """The tempered scaled log-likelihoods of every row of ``trial`` (plus the HMM's), shape (T, K)."""
         check_is_fitted(self, "estimator_")
-        return self._scaled_log_lik(self.estimator_.filter_trial(trial), self.log_prior_, self.emission_weight_)
+        if self.belief == "posterior":
+            raise ValueError("HybridHSMM: with belief='posterior' the recogniser's posterior is the belief itself; "
+                             "there is no likelihood")
+        ll = self._scaled_log_lik(self.estimator_.filter_trial(trial), self.log_prior_, self.emission_weight_)
+        return ll if self.hmm_ is None else ll + self.hmm_.log_likelihood(trial)
 
     def filter_trial(self, trial) -> np.ndarray:
         """Causal beliefs ``p(state_t | rows 0..t)``, shape (T, K)."""
+        if self.belief == "posterior":
+            check_is_fitted(self, "estimator_")
+            return self.estimator_.filter_trial(trial)
         return filter_log_lik(self.chain_, self.semimarkov_, self.log_likelihood(trial))
 
     def filter_joint(self, trial, rows):
         """Beliefs (T, K) and the joint (state, elapsed) beliefs at ``rows`` (None for the chain)."""
+        if self.belief == "posterior":
+            post = self.filter_trial(trial)
+            sm = self.semimarkov_
+            return post, semimarkov_posterior_filter(post, sm.hazard, sm.seg_transmat, np.asarray(rows))
         return filter_log_lik(self.chain_, self.semimarkov_, self.log_likelihood(trial), keep=np.asarray(rows))
 
     def _predict_states(self, windows, h) -> StateForecast:

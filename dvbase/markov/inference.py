@@ -193,6 +193,58 @@ def semimarkov_forward_filter(log_lik: np.ndarray, startprob: np.ndarray, hazard
     return beliefs, np.log(norm) + shift
 
 
+def semimarkov_posterior_filter(posteriors: np.ndarray, hazard: np.ndarray, seg_transmat: np.ndarray,
+                                keep) -> np.ndarray:
+    """Joint (state, elapsed) beliefs whose state marginal is a recogniser's posterior.
+
+    The explicit-duration chain carries, for each state, the distribution of the time
+    spent in it; the state marginal at each row is replaced by the given posterior
+    ``p_t(k)``, and the result is carried to the next row::
+
+        pred_t = step(a_{t-1}),   a_t(k, e) = p_t(k) * pred_t(k, e) / sum_e pred_t(k, e)
+
+    (the first row starts a segment: e = 1). With one-hot posteriors of a label
+    sequence, ``a_t`` is the point mass at the current label and the frames it has
+    lasted (:func:`point_joint`), as long as that is below D.
+
+    Parameters
+    ----------
+    posteriors : ndarray, shape (T, K)
+        Causal state beliefs (rows sum to one).
+    hazard : ndarray, shape (K, D)
+    seg_transmat : ndarray, shape (K, K)
+    keep : array of int, shape (n,)
+        Rows whose joint belief to return.
+
+    Returns
+    -------
+    ndarray, shape (n, K, D)
+    """
+    P = np.asarray(posteriors, dtype=np.float64)
+    h, B = _check_semimarkov(hazard, seg_transmat)
+    if P.ndim != 2 or P.shape[1] != h.shape[0]:
+        raise ValueError(f"posteriors must be (T, {h.shape[0]}), got shape {P.shape}")
+    keep_rows = np.asarray(keep, dtype=np.int64)
+    K, D = h.shape
+    out = np.empty((len(keep_rows), K, D))
+    if len(keep_rows) == 0:
+        return out
+    slot = {}
+    for i, r in enumerate(keep_rows):
+        slot.setdefault(int(r), []).append(i)
+    fresh = np.zeros((K, D))
+    fresh[:, 0] = 1.0  # a state with no carried mass has just been entered
+    pred = fresh.copy()
+    for t in range(int(keep_rows.max()) + 1):
+        mass = pred.sum(axis=1, keepdims=True)
+        cond = np.where(mass > 1e-300, pred / np.maximum(mass, 1e-300), fresh)
+        a = P[t][:, None] * cond
+        for i in slot.get(t, ()):
+            out[i] = a
+        pred = semimarkov_step(a, h, B)
+    return out
+
+
 def forecast_semimarkov(joint: np.ndarray, hazard: np.ndarray, seg_transmat: np.ndarray,
                         horizon: int) -> np.ndarray:
     """k-step state distributions of the explicit-duration chain.
