@@ -1,8 +1,8 @@
 """Learned references: ``gru``, the floor below which no learned method is worth reporting,
 and ``gru-kf``, the same net correcting the tuned Singer filter's forecast; the
 whole-history state models ``rnn-filter`` (a causal GRU from the trial's first row)
-and ``neural-hsmm`` (its posterior as the scaled likelihood of ``hsmm``'s
-explicit-duration filter and forecast).
+and ``neural-hsmm`` (its posterior as a scaled likelihood, with the Gaussian HMM's
+emissions, in ``hsmm``'s explicit-duration filter and forecast).
 
 ``quick`` keeps the default ``dvbench run`` short (a stride over the training windows,
 few epochs); ``paper`` is the recipe measured on JIGSAWS in docs/methods.md (64 units,
@@ -12,6 +12,7 @@ Adam 1e-3 with weight decay 1e-4, dropout 0.2, epoch chosen on the validation us
 
 from davincinet.gru import GRUPredictor
 from davincinet.recognizer import RNNFilter
+from dvbase.markov import HMMFilter
 from dvbase.markov.hybrid import HybridHSMM
 
 from ..registry import MethodSpec, register
@@ -33,7 +34,12 @@ register(MethodSpec(
     "rnn-filter", RNNFilter,
     "causal whole-history GRU from the trial's first row: the current state and the state 1..H rows ahead",
     presets={"quick": dict(RNN_QUICK), "paper": {}}))
+HYBRID = dict(hmm=HMMFilter())  # the Gaussian HMM's emissions beside rnn-filter's scaled likelihood
 register(MethodSpec(
     "neural-hsmm", HybridHSMM,
-    "hsmm's explicit-duration filter and forecast driven by rnn-filter's posterior (scaled likelihood)",
-    presets={"quick": {}, "paper": {}}, inner="rnn-filter"))
+    "hsmm's explicit-duration filter and forecast on rnn-filter's scaled likelihood plus the Gaussian HMM's emissions",
+    presets={"quick": dict(HYBRID), "paper": dict(HYBRID)}, inner="rnn-filter"))
+register(MethodSpec(
+    "neural-hsmm-post", HybridHSMM,
+    "rnn-filter's posterior as the state belief, hsmm's duration model carrying the time in state and forecasting",
+    presets={"quick": {"belief": "posterior"}, "paper": {"belief": "posterior"}}, inner="rnn-filter"))
