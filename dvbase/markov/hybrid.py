@@ -273,7 +273,19 @@ class HybridHSMM(StateEstimator):
         return filter_log_lik(self.chain_, self.semimarkov_, self.log_likelihood(trial))
 
     def filter_joint(self, trial, rows):
-        """Beliefs (T, K) and the joint (state, elapsed) beliefs at ``rows`` (None for the chain)."""
+        """Beliefs and the joint (state, elapsed) beliefs at some rows.
+
+        Parameters
+        ----------
+        trial : Trial
+        rows : array_like of int, shape (n,)
+
+        Returns
+        -------
+        beliefs : ndarray, shape (T, K)
+        joint : ndarray, shape (n, K, D), or None
+            None for the first-order chain (``duration="geometric"``).
+        """
         if self.belief == "posterior":
             post = self.filter_trial(trial)
             sm = self.semimarkov_
