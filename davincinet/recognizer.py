@@ -241,8 +241,8 @@ class RNNFilter(StateEstimator):
     seeded = True  # initialisation, crops, augmentation and dropout come from random_state
 
     def __init__(self, hidden: int = 64, layers: int = 1, dropout: float = 0.2, horizon: int = 20,
-                 future_weight: float = 0.5, crop: int = 400, crops_per_trial: int = 4, batch_size: int = 8, epochs: int = 80,
-                 patience: int = 12, lr: float = 3e-3, weight_decay: float = 1e-4, rotate_deg: float = 15.0,
+                 future_weight: float = 0.5, crop: int = 400, crops_per_trial: int = 4, batch_size: int = 8,
+                 epochs: int = 80, patience: int = 12, lr: float = 3e-3, weight_decay: float = 1e-4, rotate_deg: float = 15.0,
                  time_jitter: float = 0.1, input_noise: float = 0.05, angles: str = "sincos",
                  positions: str = "absolute", select_s: float = 1.0, refit: bool = True,
                  random_state: int = 0, progress: bool = False):

@@ -109,9 +109,9 @@ class HybridHSMM(StateEstimator):
     tasks = (STATE, ESTIMATE)
 
     def __init__(self, estimator=None, duration: str = "semi-markov", duration_family: str = "negbin",
-                 belief: str = "likelihood", alpha: float = 0.1, emission_weight="auto", weight_grid: tuple = (0.03, 0.1, 0.2, 0.3, 0.5, 1.0),
-                 select_by: str = "forecast", select_s: float = 1.0, floor: float = 1e-4, hmm=None,
-                 random_state: int = 0):
+                 belief: str = "likelihood", alpha: float = 0.1, emission_weight="auto",
+                 weight_grid: tuple = (0.03, 0.1, 0.2, 0.3, 0.5, 1.0), select_by: str = "forecast",
+                 select_s: float = 1.0, floor: float = 1e-4, hmm=None, random_state: int = 0):
         self.estimator = estimator
         self.duration = duration
         self.duration_family = duration_family
