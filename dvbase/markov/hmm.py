@@ -79,6 +79,23 @@ def filter_log_lik(chain, semimarkov, log_lik, keep=None):
     return out[0] if keep is None else (out[0], out[2])
 
 
+def check_emission_weight(emission_weight, weight_grid, who: str = "") -> None:
+    """Raise a ValueError unless ``emission_weight`` is > 0, or "auto" with a non-empty grid of values > 0.
+
+    Parameters
+    ----------
+    emission_weight : float or "auto"
+    weight_grid : sequence of float
+        The candidates of "auto".
+    who : str, default ""
+        Put before the message (e.g. ``"HybridHSMM: "``).
+    """
+    grid = [emission_weight] if emission_weight != "auto" else list(weight_grid)
+    if not grid or any(isinstance(w, str) or not w > 0 for w in grid):
+        raise ValueError(f"{who}emission_weight must be > 0 or 'auto' with a non-empty weight_grid of "
+                         f"values > 0, got {emission_weight!r} and {weight_grid!r}")
+
+
 def _held_out_user(trials, random_state):
     """Split ``trials`` into (rest, one user drawn with ``random_state``)."""
     users = trials.users()
@@ -170,10 +187,7 @@ class HMMFilter(StateEstimator):
             raise ValueError(f"select_by must be one of {SELECT_BY}, got {self.select_by!r}")
         if self.duration not in DURATIONS:
             raise ValueError(f"duration must be one of {DURATIONS}, got {self.duration!r}")
-        grid = [self.emission_weight] if self.emission_weight != "auto" else list(self.weight_grid)
-        if not grid or any(isinstance(w, str) or not w > 0 for w in grid):
-            raise ValueError("emission_weight must be > 0 or 'auto' with a non-empty weight_grid of "
-                             f"values > 0, got {self.emission_weight!r} and {self.weight_grid!r}")
+        check_emission_weight(self.emission_weight, self.weight_grid)
 
     def fit(self, train, valid=None):
         """Fit on all training users (``train`` and ``valid`` together).

@@ -38,12 +38,11 @@ import numpy as np
 from sklearn.base import clone
 from sklearn.utils.validation import check_is_fitted
 
-from ..data.trial import UNLABELED
 from ..forecast import ESTIMATE, STATE, StateEstimator, StateForecast
 from .chain import MarkovChain
-from .hmm import DURATIONS, HMMFilter, _held_out_user, filter_log_lik
+from .hmm import DURATIONS, HMMFilter, _held_out_user, check_emission_weight, filter_log_lik
 from .inference import semimarkov_posterior_filter
-from .predictors import propagate_filter
+from .predictors import forecast_filtered, propagate_filter
 from .semimarkov import SemiMarkovChain
 from .sequences import check_vocabulary
 
@@ -133,7 +132,7 @@ class HybridHSMM(StateEstimator):
     def _template(self):
         return HMMFilter(random_state=self.random_state) if self.estimator is None else self.estimator
 
-    def _new_estimator(self, seed_name: str = ""):
+    def _new_estimator(self):
         est = clone(self._template())
         if ESTIMATE not in getattr(est, "tasks", ()):
             raise ValueError(f"HybridHSMM: estimator must be a StateEstimator (filter_trial), got "
@@ -157,10 +156,7 @@ class HybridHSMM(StateEstimator):
             raise ValueError(f"HybridHSMM: select_by must be one of {SELECT_BY}, got {self.select_by!r}")
         if not 0 < self.floor < 1:
             raise ValueError(f"HybridHSMM: floor must be in (0, 1), got {self.floor!r}")
-        grid = [self.emission_weight] if self.emission_weight != "auto" else list(self.weight_grid)
-        if not grid or any(isinstance(w, str) or not w > 0 for w in grid):
-            raise ValueError("HybridHSMM: emission_weight must be > 0 or 'auto' with a non-empty weight_grid of "
-                             f"values > 0, got {self.emission_weight!r} and {self.weight_grid!r}")
+        check_emission_weight(self.emission_weight, self.weight_grid, "HybridHSMM: ")
 
     # ------------------------------------------------------------------ fit
     def _dynamics(self, trials) -> dict:
@@ -217,44 +213,36 @@ class HybridHSMM(StateEstimator):
 
     def _validation_scores(self, est, dyn: dict, trials, stride: int = 5) -> dict:
         """Per candidate weight, the ``select_by`` Brier score over the labeled rows of ``trials``."""
+        from ..metrics import classification_scores  # as HMMFilter's validation scores do
+
         posts = [est.filter_trial(t) for t in trials]
+        hmm = dyn.get("hmm_")  # its emissions do not depend on the weight: computed once per trial
+        hmm_lls = [0.0 if hmm is None else hmm.log_likelihood(t) for t in trials]
         step = max(1, int(round(self.select_s * trials.rate_hz)))
         out = {}
         for w in self.weight_grid:
-            total, n = 0.0, 0
-            for t, post in zip(trials, posts):
-                ll = self._scaled_log_lik(post, dyn["log_prior_"], float(w))
-                if dyn.get("hmm_") is not None:
-                    ll = ll + dyn["hmm_"].log_likelihood(t)
+            probs, truth = [], []
+            for t, post, hmm_ll in zip(trials, posts, hmm_lls):
+                ll = self._scaled_log_lik(post, dyn["log_prior_"], float(w)) + hmm_ll
                 if self.select_by == "brier":
-                    b, truth = filter_log_lik(dyn["chain_"], dyn["semimarkov_"], ll), t.states
-                else:
-                    rows = np.arange(0, len(t) - step, stride)
-                    if len(rows) == 0:
-                        continue
-                    probs = self._propagate(dyn, ll, rows, step)[:, -1]
-                    b, truth = probs, t.states[rows + step]
-                lab = truth != UNLABELED
-                onehot = np.eye(b.shape[1])[truth[lab]]
-                total += float(((b[lab] - onehot) ** 2).sum())
-                n += int(lab.sum())
-            out[float(w)] = total / max(n, 1)
+                    probs.append(filter_log_lik(dyn["chain_"], dyn["semimarkov_"], ll))
+                    truth.append(t.states)
+                    continue
+                rows = np.arange(0, len(t) - step, stride)
+                if len(rows):
+                    beliefs, joint = filter_log_lik(dyn["chain_"], dyn["semimarkov_"], ll, keep=rows)
+                    probs.append(forecast_filtered(dyn["chain_"], dyn["semimarkov_"], beliefs[rows], joint,
+                                                   step)[:, -1])
+                    truth.append(t.states[rows + step])
+            # no forecast row at all (trials shorter than select_s): every weight scores alike
+            out[float(w)] = (classification_scores(np.concatenate(truth), np.concatenate(probs))["brier"]
+                             if probs else 0.0)
         return out
 
     # ------------------------------------------------------------------ inference
     def _scaled_log_lik(self, posterior: np.ndarray, log_prior: np.ndarray, weight: float) -> np.ndarray:
         """``w * (log max(p, floor) - log prior)``, shape (T, K)."""
         return weight * (np.log(np.maximum(posterior, self.floor)) - log_prior)
-
-    def _propagate(self, dyn: dict, log_lik: np.ndarray, rows: np.ndarray, h: int) -> np.ndarray:
-        """Forecasts from the filtered belief at ``rows``, shape (len(rows), h, K)."""
-        from .inference import forecast_chain, forecast_semimarkov
-
-        beliefs, joint = filter_log_lik(dyn["chain_"], dyn["semimarkov_"], log_lik, keep=rows)
-        if joint is None:
-            return forecast_chain(beliefs[rows], dyn["chain_"].transmat, h)
-        sm = dyn["semimarkov_"]
-        return forecast_semimarkov(joint, sm.hazard, sm.seg_transmat, h)
 
     def log_likelihood(self, trial) -> np.ndarray:
         """The tempered scaled log-likelihoods of every row of ``trial`` (plus the HMM's), shape (T, K)."""

@@ -262,8 +262,8 @@ def propagate_filter(model, windows, h: int, batch: int = 256) -> StateForecast:
     ----------
     model : HMMFilter-like
         Fitted: ``state_names_``, ``chain_`` (a :class:`MarkovChain`), ``semimarkov_``
-        (a :class:`SemiMarkovChain` or None), ``filter_trial(trial)`` -> (T, K) and
-        ``filter_joint(trial, rows)`` -> (beliefs, joint (n, K, D)).
+        (a :class:`SemiMarkovChain` or None) and ``filter_joint(trial, rows)`` ->
+        (beliefs (T, K), joint (n, K, D) or None).
     windows : Windows
         Checked, causal windows.
     h : int
@@ -279,12 +279,35 @@ def propagate_filter(model, windows, h: int, batch: int = 256) -> StateForecast:
     probs = np.empty((len(windows), h, K))
     for sel, past in windows.by_trial():
         rows = windows.t[sel]
-        if model.semimarkov_ is None:
-            beliefs = model.filter_trial(past)
-            probs[sel] = forecast_chain(beliefs[rows], model.chain_.transmat, h)
-            continue
-        _, joint = model.filter_joint(past, rows)
-        sm = model.semimarkov_
-        for s in range(0, len(sel), batch):
-            probs[sel[s:s + batch]] = forecast_semimarkov(joint[s:s + batch], sm.hazard, sm.seg_transmat, h)
+        beliefs, joint = model.filter_joint(past, rows)
+        probs[sel] = forecast_filtered(model.chain_, model.semimarkov_, beliefs[rows], joint, h, batch)
     return StateForecast(probs, model.state_names_)
+
+
+def forecast_filtered(chain, semimarkov, beliefs: np.ndarray, joint, h: int, batch: int = 256) -> np.ndarray:
+    """Forecasts ``h`` steps ahead from filtered beliefs, under the chain or the explicit-duration chain.
+
+    Parameters
+    ----------
+    chain : MarkovChain
+        Used when ``semimarkov`` is None.
+    semimarkov : SemiMarkovChain or None
+    beliefs : ndarray, shape (n, K)
+        The state beliefs at the forecast rows (what the chain propagates).
+    joint : ndarray, shape (n, K, D), or None
+        The joint (state, elapsed) beliefs at those rows (what the explicit-duration
+        chain propagates; None for the chain).
+    h : int
+    batch : int, default 256
+        Rows propagated together by the explicit-duration forecast.
+
+    Returns
+    -------
+    ndarray, shape (n, h, K)
+    """
+    if semimarkov is None:
+        return forecast_chain(beliefs, chain.transmat, h)
+    out = np.empty((len(joint), h, joint.shape[1]))
+    for s in range(0, len(joint), batch):
+        out[s:s + batch] = forecast_semimarkov(joint[s:s + batch], semimarkov.hazard, semimarkov.seg_transmat, h)
+    return out
