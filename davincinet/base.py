@@ -304,6 +304,37 @@ def crossfit_beliefs(estimator, train: TrialSet, valid: TrialSet | None, n_split
     return [by_id[t.trial_id] for t in train]
 
 
+def pad_right(xs, ys) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sequences of different lengths as one right-padded batch.
+
+    Right padding leaves a causal net's outputs before it unchanged; the padded
+    labels are UNLABELED, so no loss reads them.
+
+    Parameters
+    ----------
+    xs : list of ndarray or Tensor, each of shape (T_i, n)
+        Inputs per sequence.
+    ys : list of ndarray or Tensor of int, each of shape (T_i,)
+        Labels per sequence (-1 = unlabeled).
+
+    Returns
+    -------
+    X : Tensor, shape (B, max T_i, n), float32
+        Zeros after each sequence's end.
+    Y : Tensor, shape (B, max T_i), int64
+        UNLABELED after each sequence's end.
+    """
+    from dvbase.data.trial import UNLABELED
+
+    T = max(len(x) for x in xs)
+    X = torch.zeros(len(xs), T, xs[0].shape[1])
+    Y = torch.full((len(xs), T), UNLABELED, dtype=torch.long)
+    for j, (x, y) in enumerate(zip(xs, ys)):
+        X[j, :len(x)] = torch.as_tensor(x, dtype=torch.float32)
+        Y[j, :len(y)] = torch.as_tensor(y, dtype=torch.long)
+    return X, Y
+
+
 def add_input_noise(x: torch.Tensor, noise: float, rng: np.random.Generator) -> torch.Tensor:
     """``x`` plus Gaussian noise of standard deviation ``noise`` (training augmentation).
 

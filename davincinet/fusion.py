@@ -37,7 +37,7 @@ from dvbase.data.trial import UNLABELED
 from dvbase.forecast import StateEstimator
 
 from .base import (SHARED, TorchPredictor, add_input_noise, check_video, crossfit_beliefs, float64_copy,
-                   resolve_memory)
+                   pad_right, resolve_memory)
 from .inputs import InputLayout, Standardizer, check_finite, expand_angles
 from .tcn import CausalTCN
 from .training import FitHistory, fit_module, limit_threads, seed_torch, shuffled_batches, split_seed
@@ -328,12 +328,7 @@ class FusionKVE(TorchPredictor, StateEstimator):
 
     @staticmethod
     def _pad(xs, ys, idx, device):
-        T = max(len(xs[i]) for i in idx)
-        X = torch.zeros(len(idx), T, xs[idx[0]].shape[1])
-        Y = torch.full((len(idx), T), UNLABELED, dtype=torch.long)
-        for j, i in enumerate(idx):  # right padding: causal outputs before it are unchanged
-            X[j, :len(xs[i])] = xs[i]
-            Y[j, :len(ys[i])] = ys[i]
+        X, Y = pad_right([xs[i] for i in idx], [ys[i] for i in idx])
         return X.to(device), Y.to(device)
 
     def _train_net(self, net, modality, train, valid) -> FitHistory:

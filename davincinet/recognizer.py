@@ -48,7 +48,7 @@ from dvbase.data.trial import UNLABELED
 from dvbase.forecast import ESTIMATE, STATE, StateEstimator, StateForecast
 
 from .augment import SceneRotation, interpolate_rows, random_rotations, velocity_columns
-from .base import add_input_noise, crossfit_beliefs, float64_copy
+from .base import add_input_noise, crossfit_beliefs, float64_copy, pad_right
 from .inputs import EULER_NAME, InputLayout, Standardizer, check_finite, expand_angles
 from .training import fit_module, limit_threads, seed_torch, split_seed
 
@@ -242,8 +242,8 @@ class RNNFilter(StateEstimator):
 
     def __init__(self, hidden: int = 64, layers: int = 1, dropout: float = 0.2, horizon: int = 20,
                  future_weight: float = 0.5, crop: int = 400, crops_per_trial: int = 4, batch_size: int = 8,
-                 epochs: int = 80, patience: int = 12, lr: float = 3e-3, weight_decay: float = 1e-4, rotate_deg: float = 15.0,
-                 time_jitter: float = 0.1, input_noise: float = 0.05, angles: str = "sincos",
+                 epochs: int = 80, patience: int = 12, lr: float = 3e-3, weight_decay: float = 1e-4,
+                 rotate_deg: float = 15.0, time_jitter: float = 0.1, input_noise: float = 0.05, angles: str = "sincos",
                  positions: str = "absolute", select_s: float = 1.0, refit: bool = True,
                  random_state: int = 0, progress: bool = False):
         self.hidden, self.layers, self.dropout, self.horizon = hidden, layers, dropout, horizon
@@ -293,7 +293,7 @@ class RNNFilter(StateEstimator):
         kin = interpolate_rows(trial.kinematics, at[None], ang)[0]
         pos = interpolate_rows(trial.targets - trial.targets[:1], at[None])[0]
         if pace != 1.0:
-            kin[:, self._velocity_cols] *= pace  # the same motion done faster or slower
+            kin[:, velocity_columns(trial.kinematic_names)] *= pace  # the same motion done faster or slower
         if rotation is not None:
             R = random_rotations(1, self.rotate_deg, rng)
             kin = rotation.kinematics(kin[None], R)[0]
@@ -341,7 +341,6 @@ class RNNFilter(StateEstimator):
             self.layout_.check(valid, "RNNFilter (validation trials)")
             check_finite(valid, "RNNFilter")
         everything = train.union(valid) if has_valid else train
-        self._velocity_cols = velocity_columns(train.kinematic_names)
         self.scaler_ = Standardizer.fit(np.concatenate(  # every training user's rows; labels unused
             [self._raw(t.kinematics, t.targets - t.targets[:1], t.targets[0]) for t in everything]))
         net, self.history_ = self._train(train, valid if has_valid else None, int(self.epochs))
@@ -364,7 +363,7 @@ class RNNFilter(StateEstimator):
             order = rng.permutation(np.repeat(np.arange(len(trials)), int(self.crops_per_trial)))
             for s in range(0, len(order), int(self.batch_size)):
                 crops = [self._augmented_crop(trials[i], rng, rotation) for i in order[s:s + int(self.batch_size)]]
-                X, Y = _pad([c[0] for c in crops], [c[1] for c in crops])
+                X, Y = pad_right([c[0] for c in crops], [c[1] for c in crops])
                 yield add_input_noise(X, self.input_noise, rng), torch.as_tensor(shifted_labels(Y.numpy(), H))
 
         def loss(batch):
@@ -373,7 +372,7 @@ class RNNFilter(StateEstimator):
 
         valid_fn = None
         if valid is not None:
-            vX, vY = _pad([self._trial_inputs(t) for t in valid], [t.states for t in valid])
+            vX, vY = pad_right([self._trial_inputs(t) for t in valid], [t.states for t in valid])
             vY = torch.as_tensor(shifted_labels(vY.numpy(), H))
             heads = sorted({0, int(np.clip(round(self.select_s * train.rate_hz), 0, H))})
 
@@ -455,20 +454,6 @@ class RNNFilter(StateEstimator):
         for sel, past in windows.by_trial():
             probs[sel] = self.trial_probs(past)[windows.t[sel], 1:horizon + 1]
         return StateForecast(probs, self.state_names_)
-
-
-def _pad(xs: list, ys: list) -> tuple[torch.Tensor, torch.Tensor]:
-    """Right-padded float32 inputs (B, T, n) and labels (B, T), UNLABELED in the padding.
-
-    Right padding leaves a causal net's outputs before it unchanged.
-    """
-    T = max(len(x) for x in xs)
-    X = torch.zeros(len(xs), T, xs[0].shape[1])
-    Y = torch.full((len(xs), T), UNLABELED, dtype=torch.long)
-    for j, (x, y) in enumerate(zip(xs, ys)):
-        X[j, :len(x)] = torch.as_tensor(x, dtype=torch.float32)
-        Y[j, :len(y)] = torch.as_tensor(np.asarray(y), dtype=torch.long)
-    return X, Y
 
 
 class RecognizerStream:

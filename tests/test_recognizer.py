@@ -130,7 +130,7 @@ def test_unlabeled_gap_trains_on_labeled_rows_and_the_state_runs_through_it(data
 def test_crop_without_augmentation_is_the_trial_rows(fitted, data):
     trial = data[0][0]
     plain = RNNFilter(**dict(TINY, time_jitter=0.0, rotate_deg=0.0)).set_params()
-    plain.layout_, plain.scaler_, plain._velocity_cols = fitted.layout_, fitted.scaler_, fitted._velocity_cols
+    plain.layout_, plain.scaler_ = fitted.layout_, fitted.scaler_
     rng = np.random.default_rng(0)
     x, y = plain._augmented_crop(trial, rng, None)
     whole = fitted._trial_inputs(trial)
