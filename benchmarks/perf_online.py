@@ -5,8 +5,8 @@ method's ``paper`` architecture (latency depends on the layer sizes, not on how
 long the model trained), then streams a held-out synthetic trial through
 :class:`davincinet.online.OnlinePredictor` (the whole-history recogniser
 ``rnn-filter``: :class:`davincinet.recognizer.RecognizerStream`, one GRU step per
-row) and times every tick that makes a forecast (``time.perf_counter``; frames are rendered before the clock starts, so
-decoding is not counted). It prints the median and the 99th percentile per
+row) and times every tick that makes a forecast (``time.perf_counter``; frames are
+rendered before the clock starts, so decoding is not counted). It prints the median and the 99th percentile per
 method and dtype, next to the issue's targets (p99 < 10 ms for davincinet-kin,
 < 50 ms for the full model with the small backbone; 100 ms is the real-time budget
 at 10 Hz).
