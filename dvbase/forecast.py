@@ -326,7 +326,6 @@ class Predictor(BaseEstimator):
         raise NotImplementedError
 
 
-
 class WrappedEstimator:
     """Mixin of a meta-predictor around ``self.estimator`` (conformal, temperature).
 
@@ -349,6 +348,7 @@ class WrappedEstimator:
     def seeded(self) -> bool:
         """Whether the wrapped estimator's fit depends on its ``random_state``."""
         return bool(getattr(self.estimator, "seeded", False))
+
 
 class TrajectoryPredictor(Predictor):
     """Predicts future end-effector positions from observation windows.
