@@ -90,9 +90,10 @@ FAMILIES = {
 _OTHER_COLOURS = ("#8c564b", "#e377c2", "#17becf", "#bcbd22", "#ff7f0e")
 _OTHER_MARKERS = ("P", "X", "*", "h", "p")
 _FACTORY_FAMILIES = (("dvbase.reference.", "reference"), ("dvbase.kalman.", "kalman"),
-                     ("dvbase.markov.", "markov"), ("davincinet.gru.", "gru"), ("davincinet.", "davincinet"))
+                     ("dvbase.markov.", "markov"), ("davincinet.gru.", "gru"), ("davincinet.recognizer.", "gru"),
+                     ("davincinet.", "davincinet"))
 _NAME_FAMILIES = {"hold": "reference", "prior": "reference", "persist": "reference", "kf": "kalman",
-                  "markov": "markov", "semi": "markov", "hmm": "markov", "hsmm": "markov", "gru": "gru",
+                  "markov": "markov", "semi": "markov", "hmm": "markov", "hsmm": "markov", "gru": "gru", "rnn": "gru",
                   "davincinet": "davincinet", "fusion": "davincinet"}
 _WRAPPER = re.compile(r"[A-Za-z_][\w-]*\((.+)\)")  # conformal(kf-singer), temperature(hsmm)
 MAX_DEFAULT_ORACLES = 2
@@ -489,6 +490,7 @@ def fig_accuracy(cells, manifest, methods, shown=None) -> Figure | None:
     if shown is None:
         sel = figure_selection(cells, manifest, methods)
         shown = sel[STATE] + sel[ESTIMATE]
+    shown = list(dict.fromkeys(shown))  # a forecaster that also recognises (rnn-filter) is selected twice
     has = _tasks_of(cells)
     state = [m for m in shown if m in has[STATE]]
     est = [m for m in shown if m in has[ESTIMATE]]

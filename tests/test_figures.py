@@ -147,6 +147,23 @@ def test_figure_methods_restrict_the_lines(run):
     assert F.figure_selection(cells, manifest, methods)["trajectory"][0] == "hold"  # the default again
 
 
+def test_a_forecaster_that_also_recognises_is_drawn_once_and_is_a_learned_gru():
+    rows, manifest = make_rows(), make_manifest()
+    for fold in FOLDS:
+        for metric in ("accuracy", "macro_f1"):
+            rows += [_row("rnn-filter", "state", fold, step, "state", metric, 0.9 - 0.01 * step) for step in STEPS]
+            rows.append(_row("rnn-filter", "estimate", fold, 0, "state", metric, 0.95))
+    manifest["methods"].append("rnn-filter")
+    manifest["method_info"]["rnn-filter"] = {"factory": "davincinet.recognizer.RNNFilter", "oracle": False,
+                                             "tasks": ["estimate", "state"]}
+    assert F.method_family(manifest, "rnn-filter") == F.method_family({}, "rnn-filter") == "gru"
+    methods = method_order(manifest, rows)
+    fig = F.fig_accuracy(summarize_run(rows, manifest, methods, seed=0), manifest, methods)
+    shown = fig.axes[0].get_legend_handles_labels()[1]
+    assert len(shown) == len(set(shown))  # selected as a forecaster and as a recogniser, drawn once as each
+    assert {"rnn-filter (learned gru)", "rnn-filter (learned gru), recognition at 0 s"} <= set(shown)
+
+
 def test_fig5_gives_each_family_a_colour_and_a_marker_and_dashes_the_oracles(run):
     cells, manifest, methods = run
     fig = F.fig_accuracy(cells, manifest, methods)
