@@ -13,9 +13,9 @@ Inputs per row, standardised on the training rows:
   (:func:`~davincinet.inputs.expand_angles`);
 - the tool-tip velocities (backward difference of the positions times the rate,
   mm/s; zero at the first row);
-- the tool-tip positions, as recorded (``positions="absolute"``, the default), or
-  relative to the trial's first row (``"relative"``, which removes each setup's
-  offset), or none.
+- the tool-tip positions, as recorded (``"absolute"``), or relative to the trial's
+  first row (``"relative"``, which removes each setup's offset), or none; by
+  default the one of the first two whose net scores best on the validation user.
 
 Training reads random crops of whole training trials (``crop`` rows each,
 ``crops_per_trial`` per trial and epoch, each from a random start: the recurrent
@@ -210,12 +210,14 @@ class RNNFilter(StateEstimator):
     input_noise : float, default 0.05
         Standard deviation of Gaussian noise on the scaled inputs while training.
     angles : {"sincos", "raw", "drop"}, default "sincos"
-    positions : {"relative", "absolute", "none"}, default "absolute"
+    positions : {"relative", "absolute", "none"} or tuple of them, default ("absolute", "relative")
         Position inputs beside the velocities (:func:`row_inputs`); a scene
-        rotation turns the scene about the trial's first position. Where the
-        instruments are in the camera frame tells the gestures apart (the HMM's
-        features hold them too): on JIGSAWS, absolute positions recognised 65.9 %
-        against 63.5 % for relative ones (one seed, the six folds).
+        rotation turns the scene about the trial's first position. A tuple lists
+        candidates: a net is trained with each, and the one with the lowest
+        validation error (the epoch choice's score) is kept (``positions_``);
+        without a validation user, the first. Where the instruments are in the
+        camera frame tells the gestures apart (the HMM's features hold them too),
+        but the camera moves between setups, so which helps depends on the users.
     select_s : float, default 1.0
         The forecast horizon (s) whose validation error counts in the epoch choice
         beside the current state's (with ``horizon = 0``: the current state only).
@@ -232,8 +234,14 @@ class RNNFilter(StateEstimator):
     scaler_ : Standardizer
     net_ : RecurrentHeads
         float32 training copy (inference uses a float64 copy).
+    positions_ : str
+        The position inputs used (the validation user's choice among ``positions``).
+    position_scores_ : dict
+        Each candidate's best validation error (empty with a single candidate or
+        no validation user).
     history_ : FitHistory
-        The training with the epoch choice on the validation user.
+        The training with the epoch choice on the validation user (of the chosen
+        candidate).
     refit_history_ : FitHistory or None
         The refit on every training user (``refit``), else None.
     """
@@ -244,7 +252,7 @@ class RNNFilter(StateEstimator):
                  future_weight: float = 0.5, crop: int = 400, crops_per_trial: int = 4, batch_size: int = 8,
                  epochs: int = 80, patience: int = 12, lr: float = 3e-3, weight_decay: float = 1e-4,
                  rotate_deg: float = 15.0, time_jitter: float = 0.1, input_noise: float = 0.05, angles: str = "sincos",
-                 positions: str = "absolute", select_s: float = 1.0, refit: bool = True,
+                 positions=("absolute", "relative"), select_s: float = 1.0, refit: bool = True,
                  random_state: int = 0, progress: bool = False):
         self.hidden, self.layers, self.dropout, self.horizon = hidden, layers, dropout, horizon
         self.future_weight, self.crop, self.crops_per_trial = future_weight, crop, crops_per_trial
@@ -261,8 +269,10 @@ class RNNFilter(StateEstimator):
 
     # ------------------------------------------------------------------ inputs
     def _check_params(self):
-        if self.positions not in POSITIONS:
-            raise ValueError(f"RNNFilter: positions must be one of {POSITIONS}, got {self.positions!r}")
+        choices = self._position_choices()
+        if not choices or any(p not in POSITIONS for p in choices):
+            raise ValueError(f"RNNFilter: positions must be one of {POSITIONS} or a tuple of them, "
+                             f"got {self.positions!r}")
         for name in ("hidden", "layers", "crop", "crops_per_trial", "batch_size"):
             v = getattr(self, name)
             if int(v) != v or v < 1:
@@ -274,9 +284,13 @@ class RNNFilter(StateEstimator):
         if not self.rotate_deg >= 0 or not self.input_noise >= 0:
             raise ValueError("RNNFilter: rotate_deg and input_noise must be >= 0")
 
+    def _position_choices(self) -> tuple:
+        p = self.positions
+        return (p,) if isinstance(p, str) else tuple(p)
+
     def _raw(self, kinematics, rel_positions, origin, prev_position=None) -> np.ndarray:
         return row_inputs(kinematics, rel_positions, self.layout_.kinematic_names, self.layout_.rate_hz,
-                          self.angles, self.positions, prev_position, origin)
+                          self.angles, self.positions_, prev_position, origin)
 
     def _trial_inputs(self, trial) -> np.ndarray:
         """Scaled input rows of a whole trial, shape (T, n_in)."""
@@ -312,9 +326,11 @@ class RNNFilter(StateEstimator):
     def fit(self, train: TrialSet, valid: TrialSet | None = None) -> "RNNFilter":
         """Train on random crops of the training trials; choose the epoch on ``valid``.
 
-        With ``refit`` (and a validation user) a second net, initialised alike, is
-        then trained for the chosen number of epochs on the training and validation
-        users together: the choice is the validation user's, the weights use every
+        With several ``positions`` candidates, a net is trained (and its epoch
+        chosen) with each, and the validation user's best is kept. With ``refit``
+        (and a validation user) a second net, initialised alike, is then trained
+        for the chosen number of epochs on the training and validation users
+        together: the choices are the validation user's, the weights use every
         training user.
 
         Parameters
@@ -341,9 +357,19 @@ class RNNFilter(StateEstimator):
             self.layout_.check(valid, "RNNFilter (validation trials)")
             check_finite(valid, "RNNFilter")
         everything = train.union(valid) if has_valid else train
-        self.scaler_ = Standardizer.fit(np.concatenate(  # every training user's rows; labels unused
-            [self._raw(t.kinematics, t.targets - t.targets[:1], t.targets[0]) for t in everything]))
-        net, self.history_ = self._train(train, valid if has_valid else None, int(self.epochs))
+        choices = self._position_choices() if has_valid else self._position_choices()[:1]
+        self.position_scores_, best = {}, None
+        for positions in choices:
+            self.positions_ = positions
+            self.scaler_ = Standardizer.fit(np.concatenate(  # every training user's rows; labels unused
+                [self._raw(t.kinematics, t.targets - t.targets[:1], t.targets[0]) for t in everything]))
+            net, history = self._train(train, valid if has_valid else None, int(self.epochs))
+            if len(choices) > 1:
+                self.position_scores_[positions] = score = min(history.valid_loss)
+                if best is not None and score >= best[0]:
+                    continue  # ties keep the earlier candidate
+            best = (self.position_scores_.get(positions), positions, self.scaler_, net, history)
+        _, self.positions_, self.scaler_, net, self.history_ = best
         self.refit_history_ = None
         if self.refit and has_valid:
             net, self.refit_history_ = self._train(everything, None, max(self.history_.best_epoch, 1))

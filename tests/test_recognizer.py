@@ -130,7 +130,7 @@ def test_unlabeled_gap_trains_on_labeled_rows_and_the_state_runs_through_it(data
 def test_crop_without_augmentation_is_the_trial_rows(fitted, data):
     trial = data[0][0]
     plain = RNNFilter(**dict(TINY, time_jitter=0.0, rotate_deg=0.0)).set_params()
-    plain.layout_, plain.scaler_ = fitted.layout_, fitted.scaler_
+    plain.layout_, plain.scaler_, plain.positions_ = fitted.layout_, fitted.scaler_, fitted.positions_
     rng = np.random.default_rng(0)
     x, y = plain._augmented_crop(trial, rng, None)
     whole = fitted._trial_inputs(trial)
@@ -153,6 +153,9 @@ def test_bad_input(fitted, data):
     train, valid, test = data
     with pytest.raises(ValueError, match="positions"):
         RNNFilter(positions="camera").fit(train, valid)
+    for bad_choice in ((), ("absolute", "camera")):
+        with pytest.raises(ValueError, match="positions"):
+            RNNFilter(**dict(TINY, positions=bad_choice)).fit(train, valid)
     with pytest.raises(ValueError, match="future heads"):
         fitted.predict_states(make_windows(test, t_obs=10, horizon=8), 8)
     bad = train[0].kinematics.copy()
@@ -172,3 +175,17 @@ def test_refit_trains_the_chosen_epochs_on_every_training_user(data):
     assert kept.history_.valid_loss == model.history_.valid_loss  # the same epoch choice
     assert not np.allclose(kept.filter_trial(test[0]), model.filter_trial(test[0]))
     assert RNNFilter(**TINY).fit(train).refit_history_ is None  # nothing to refit on without a validation user
+
+
+def test_positions_are_chosen_on_the_validation_user(data):
+    train, valid, test = data
+    both = RNNFilter(**dict(TINY, positions=("relative", "absolute"), refit=False)).fit(train, valid)
+    assert set(both.position_scores_) == {"relative", "absolute"}
+    assert both.position_scores_[both.positions_] == min(both.position_scores_.values())
+    # the kept net is the one trained with that candidate alone (same seed, same epoch choice)
+    alone = RNNFilter(**dict(TINY, positions=both.positions_, refit=False)).fit(train, valid)
+    assert alone.position_scores_ == {}
+    assert min(alone.history_.valid_loss) == both.position_scores_[both.positions_]
+    np.testing.assert_allclose(both.filter_trial(test[0]), alone.filter_trial(test[0]), atol=1e-12)
+    # without a validation user there is nothing to choose on: the first candidate
+    assert RNNFilter(**dict(TINY, positions=("relative", "absolute"))).fit(train).positions_ == "relative"
