@@ -160,12 +160,13 @@ def _predictor_state(p: DaVinciNetPredictor) -> dict:
         "histories": [h.to_dict() for h in getattr(p, "histories_", None) or [p.history_]],
         "base": _base_state(getattr(p, "base_model_", None)),
         "correction_scales": [_plain(a) for a in p._correction_scales()],  # a float, or one per step
+        "angles": p._angles, "angle_scores": dict(getattr(p, "angle_scores_", {})),
         "n_train_windows": int(p.n_train_windows_),
     }
 
 
 def _restore_predictor(d: dict) -> DaVinciNetPredictor:
-    params = dict(d["params"])
+    params = _tuples(d["params"], ("angles",))
     if d["estimator_param"] is not None:
         params["estimator"] = FusionKVE(**_tuples(d["estimator_param"], ("modalities",)))
     p = DaVinciNetPredictor(**params)
@@ -190,6 +191,8 @@ def _restore_predictor(d: dict) -> DaVinciNetPredictor:
     p.history_ = p.histories_[0]
     p.base_model_ = _restore_base(d.get("base"))
     p.correction_scales_ = list(d.get("correction_scales") or [1.0] * len(p.models_))
+    p.angles_ = d.get("angles", p.angles if isinstance(p.angles, str) else p.angles[0])
+    p.angle_scores_ = dict(d.get("angle_scores") or {})
     p.rotation_ = None  # training augmentation only
     p.n_train_windows_ = d["n_train_windows"]
     p._model64 = None

@@ -378,7 +378,7 @@ class OnlinePredictor:
         self.t += 1
         dt = self.dtype
         # rows are kept in float32, as the batch predictor's row tables keep them
-        self.kin.append(p.kin_scaler_(expand_angles(kin[None], lay.kinematic_names, p.angles))[0]
+        self.kin.append(p.kin_scaler_(expand_angles(kin[None], lay.kinematic_names, p._angles))[0]
                         .astype(np.float32))
         self.pos.append(pos)
         feats = None

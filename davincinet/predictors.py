@@ -53,7 +53,7 @@ from dvbase.forecast import STATE, TRAJECTORY, JointPredictor, StateForecast, Tr
 from .augment import SceneRotation, interpolate_rows, random_rotations, velocity_columns
 from .base import SHARED, TorchPredictor, add_input_noise, base_window_mean, check_video, float64_copy, make_base
 from .fusion import FusionKVE
-from .inputs import (EULER_NAME, InputLayout, RowTable, Standardizer, check_finite, concat_rows,
+from .inputs import (ANGLE_MODES, EULER_NAME, InputLayout, RowTable, Standardizer, check_finite, concat_rows,
                      displacement_scale, expand_angles, step_scale, trial_offsets)
 from .encoders import KeypointCNN
 from .model import HISTORY_INPUTS, DaVinciNet, ModelConfig
@@ -234,9 +234,13 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         divided by its training RMS (``inc_scale_``), the decoder forecasting the
         next changes as they are (summed into positions here). Either way the loss
         is on the positions.
-    angles : {"sincos", "raw", "drop"}, default "sincos"
+    angles : {"sincos", "raw", "drop"} or tuple of them, default "sincos"
         Euler angles as sine and cosine (they wrap at +-pi), as they are, or left out
-        (they are in each setup's camera frame, so they may not carry over to a new user).
+        (they are in each setup's camera frame, so they may not carry over to a new
+        user). A tuple lists candidates: the predictor is fit with each, and the
+        one with the best validation score (the score its epoch was chosen on,
+        averaged over the ensemble) is kept (``angles_``); without a validation
+        user, the first.
     base : str, Predictor or None, default None
         A classical forecast the trajectory decoder corrects (:func:`davincinet.base.make_base`:
         ``"hold"``, ``"kf-singer"``, ... fit on the same training users): the
@@ -414,6 +418,14 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
             return self.estimator
         return FusionKVE(modalities=v.estimator, **self._shared_estimator_params())
 
+    def _angle_choices(self) -> tuple:
+        return (self.angles,) if isinstance(self.angles, str) else tuple(self.angles)
+
+    @property
+    def _angles(self) -> str:
+        """The angle coding of the fitted inputs (fits made before the choice existed: ``angles``)."""
+        return getattr(self, "angles_", self.angles)
+
     def _shared_estimator_params(self) -> dict:
         """What the estimator takes from this predictor: the frame backbone, the inputs' coding, the caches."""
         return {"backbone": self.backbone, "image_size": self.image_size, "backbone_weights": self.backbone_weights,
@@ -448,6 +460,9 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
             raise ValueError(f"rotate_deg must be >= 0, got {self.rotate_deg!r}")
         if not 0 <= self.time_jitter < 1:
             raise ValueError(f"time_jitter must be in [0, 1), got {self.time_jitter!r}")
+        choices = self._angle_choices()
+        if not choices or any(a not in ANGLE_MODES for a in choices):
+            raise ValueError(f"angles must be one of {ANGLE_MODES} or a tuple of them, got {self.angles!r}")
         if self.shrink not in (False, True, "per-step"):
             raise ValueError(f"shrink must be False, True or 'per-step', got {self.shrink!r}")
         if self.select_s is not None and not self.select_s > 0:
@@ -498,7 +513,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         enc = self._variant().encoders
         arrays = {
             "kin": self.kin_scaler_(concat_rows(trials, lambda t: expand_angles(
-                t.kinematics, t.kinematic_names, self.angles))).astype(np.float32),
+                t.kinematics, t.kinematic_names, self._angles))).astype(np.float32),
             "pos": concat_rows(trials, lambda t: t.targets).astype(np.float64),
         }
         if raw_kin:
@@ -573,7 +588,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         """Euler-angle columns of the ``kin_raw`` rows and, with ``angles="raw"``, of ``kin``."""
         names = self.layout_.kinematic_names
         ang = [i for i, n in enumerate(names) if EULER_NAME.match(n)]
-        return {"kin_raw": ang, "kin": ang if self.angles == "raw" else ()}
+        return {"kin_raw": ang, "kin": ang if self._angles == "raw" else ()}
 
     def _scaled_velocity(self, name: str, v: np.ndarray, speed: np.ndarray) -> np.ndarray:
         """Velocity columns ``v`` (B, T, c) of array ``name`` at ``speed`` (B,) times the pace.
@@ -645,7 +660,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         raw = self.rotation_.kinematics(raw, R)
         B, T = raw.shape[:2]
         names = self.layout_.kinematic_names
-        kin = self.kin_scaler_(expand_angles(raw.reshape(B * T, -1), names, self.angles)).reshape(B, T, -1)
+        kin = self.kin_scaler_(expand_angles(raw.reshape(B * T, -1), names, self._angles)).reshape(B, T, -1)
         hist_scale = self.pos_scale_ if self.trajectory_series == "offsets" else self.inc_scale_
         for key, scale in (("kin", None), ("target_hist", hist_scale), ("y", self.pos_scale_),
                            ("base", self.pos_scale_)):
@@ -704,6 +719,9 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         """
         limit_threads()
         self._check_params()
+        if not isinstance(self.angles, str):
+            return self._fit_angle_choice(train, valid)
+        self.angles_, self.angle_scores_ = self.angles, {}
         v = self._variant()
         check_finite(train, "DaVinciNetPredictor")
         self._check_video(train, "training users")
@@ -735,7 +753,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
 
         # normalisation, fit on the training users only
         self.kin_scaler_ = Standardizer.fit(concat_rows(train, lambda t: expand_angles(
-            t.kinematics, t.kinematic_names, self.angles)))
+            t.kinematics, t.kinematic_names, self._angles)))
         pos = concat_rows(train, lambda t: t.targets)
         lengths = np.array([len(t) for t in train])
         self.pos_scale_ = displacement_scale(pos, trial_offsets(train), lengths, int(self.horizon))
@@ -755,7 +773,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         if self.time_jitter > 0 and self.base_model_ is not None:
             base_window_mean(self.base_model_, train[0].targets[None, :2], 1)  # a clear error for another base
         names = list(train.kinematic_names)
-        kept = names if self.angles == "raw" else [n for n in names if not EULER_NAME.match(n)]
+        kept = names if self._angles == "raw" else [n for n in names if not EULER_NAME.match(n)]
         self._velocity_index_ = {"kin": velocity_columns(kept), "kin_raw": velocity_columns(names)}
 
         def table(trials, beliefs, stride, augment):
@@ -784,6 +802,32 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         self.n_train_windows_ = len(train_tab)
         self._model64 = None
         return self
+
+    def _fit_angle_choice(self, train: TrialSet, valid: TrialSet | None) -> "DaVinciNetPredictor":
+        """Fit one predictor per ``angles`` candidate; keep the validation user's best.
+
+        Sets ``angles_`` (the candidate kept), ``angle_scores_`` (each candidate's
+        :meth:`_validation_score`; empty without a validation user, where the first
+        candidate is fit alone) and the kept fit's fitted attributes.
+        """
+        choices = self._angle_choices() if valid is not None and len(valid) else self._angle_choices()[:1]
+        fits = {a: clone(self).set_params(angles=a).fit(train, valid) for a in choices}
+        scores = {a: f._validation_score() for a, f in fits.items()} if len(fits) > 1 else {}
+        kept = min(choices, key=lambda a: scores.get(a, 0.0))  # ties keep the earlier candidate
+        hyper = self.get_params(deep=False)
+        self.__dict__.update({k: v for k, v in vars(fits[kept]).items() if k not in hyper})
+        self.angles_, self.angle_scores_ = kept, scores
+        return self
+
+    def _validation_score(self) -> float:
+        """The validation score of the kept epoch (lower is better), averaged over the members.
+
+        The 1-s MAE (mm) with ``select_s``, the base's where it was kept (epoch 0);
+        else the joint validation loss.
+        """
+        kept = [h.valid_loss0 if h.best_epoch == 0 and h.valid_loss0 is not None
+                else h.valid_loss[max(h.best_epoch, 1) - 1] for h in self.histories_]
+        return float(np.mean(kept))
 
     def _train_model(self, member: int, train_tab: RowTable, train_base, valid_tab, valid_base, rate_hz: float):
         """Train one model (ensemble member ``member``) on the row tables.
@@ -927,7 +971,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
             scene_in = OUT_FEATURES[self.backbone]
             if self.scene_input == "frames":
                 scene_backbone = self.backbone
-        n_kin = expand_angles(train[0].kinematics[:1], train.kinematic_names, self.angles).shape[1]
+        n_kin = expand_angles(train[0].kinematics[:1], train.kinematic_names, self._angles).shape[1]
         # every field that is also a parameter of this predictor comes from it (ModelConfig
         # coerces the types); the others from the data and the variant
         params = self.get_params(deep=False)

@@ -278,3 +278,27 @@ def test_per_step_shrink_scales_each_step_of_the_correction(data, windows):
     np.testing.assert_allclose(shrunk - base, np.asarray(a)[None, :, None] * (full - base), atol=1e-9)
     with pytest.raises(ValueError, match="shrink must be"):
         DaVinciNetPredictor(shrink="yes", **TINY).fit(train, valid)
+
+
+def test_angles_are_chosen_on_the_validation_user(data, windows, tmp_path):
+    from davincinet.checkpoint import load_checkpoint, save_checkpoint
+
+    train, valid, _ = data
+    params = dict(TINY, base="kf-singer", select_s=0.3, lr=3e-3)
+    both = DaVinciNetPredictor(**dict(params, angles=("sincos", "drop"))).fit(train, valid)
+    assert set(both.angle_scores_) == {"sincos", "drop"}
+    assert both.angle_scores_[both.angles_] == min(both.angle_scores_.values())
+    assert both.get_params()["angles"] == ("sincos", "drop")  # the hyperparameter stays as given
+    # the kept fit is the one made with that candidate alone
+    alone = DaVinciNetPredictor(**dict(params, angles=both.angles_)).fit(train, valid)
+    assert alone._validation_score() == both.angle_scores_[both.angles_]
+    mean = both.predict_trajectory(windows, 5).mean
+    np.testing.assert_allclose(mean, alone.predict_trajectory(windows, 5).mean, atol=1e-9)
+    back = load_checkpoint(save_checkpoint(both, tmp_path / "choice.pt"))
+    assert (back.angles_, back.angle_scores_, back.angles) == (both.angles_, both.angle_scores_, both.angles)
+    np.testing.assert_allclose(back.predict_trajectory(windows, 5).mean, mean, atol=1e-12)
+    # no validation user, nothing to choose on: the first candidate
+    assert DaVinciNetPredictor(**dict(params, angles=("drop", "sincos"))).fit(train).angles_ == "drop"
+    for bad in ((), ("sincos", "cos")):
+        with pytest.raises(ValueError, match="angles must be"):
+            DaVinciNetPredictor(**dict(params, angles=bad)).fit(train, valid)
