@@ -11,8 +11,9 @@ The paper does not fix a training recipe. The ``paper`` preset of the trajectory
 (``davincinet-kin``, ``davincinet-scene``, ``davincinet``) uses the one that generalises
 across users on JIGSAWS (:data:`RECIPE`, measured in docs/davincinet.md): the decoder
 corrects the tuned ``kf-singer`` forecast and starts as it, the epoch and the scale of
-the correction are chosen on the validation user's 1-s MAE, an L1 loss, a low learning
-rate, and no camera-frame orientation among the inputs. ``davincinet-kin-literal`` is
+the correction (one per horizon step) are chosen on the validation user's 1-s MAE, the
+camera-frame orientation (left out, or as sine and cosine) is chosen per fold on the
+validation user too, an L1 loss and a low learning rate. ``davincinet-kin-literal`` is
 the recipe this code had before (no base, squared error, Euler angles as sine and
 cosine, the epoch of the lowest joint validation loss), reported beside it.
 """
@@ -27,8 +28,8 @@ QUICK = dict(kin_hidden=16, scene_hidden=16, roi_hidden=16, decoder_hidden=32, s
              patience=2, train_stride=10, valid_stride=10, estimator_crossfit=2, progress=False)
 PAPER = dict(epochs=20, batch_size=128, lr=2e-3, patience=4, train_stride=2, valid_stride=4,
              estimator_crossfit=2)
-RECIPE = dict(base="kf-singer", select_s=1.0, shrink=True, trajectory_norm="l1", lr=2e-4, weight_decay=1e-4,
-              angles="drop", epochs=20, patience=5)
+RECIPE = dict(base="kf-singer", select_s=1.0, shrink="per-step", trajectory_norm="l1", lr=2e-4, weight_decay=1e-4,
+              angles=("drop", "sincos"), epochs=20, patience=5)
 """The training recipe of the trajectory rows' ``paper`` preset (the architecture is the paper's)."""
 PAPER_VISION = dict(backbone="efficientnet-lite0")  # frozen ImageNet features (the paper: VGG-16's)
 QUICK_ESTIMATOR = dict(hidden=16, levels=4, epochs=6, lr=1e-2, patience=2, batch_size=8)
