@@ -304,6 +304,31 @@ def crossfit_beliefs(estimator, train: TrialSet, valid: TrialSet | None, n_split
     return [by_id[t.trial_id] for t in train]
 
 
+def candidates(value, allowed, what: str) -> tuple:
+    """The options a parameter names: one (a string) or a tuple of candidates to choose among.
+
+    Parameters
+    ----------
+    value : str or sequence of str
+    allowed : tuple of str
+    what : str
+        The parameter, as the error names it.
+
+    Returns
+    -------
+    tuple of str
+
+    Raises
+    ------
+    ValueError
+        No candidate, or one not in ``allowed``.
+    """
+    choices = (value,) if isinstance(value, str) else tuple(value)
+    if not choices or any(c not in allowed for c in choices):
+        raise ValueError(f"{what} must be one of {allowed} or a tuple of them, got {value!r}")
+    return choices
+
+
 def pad_right(xs, ys) -> tuple[torch.Tensor, torch.Tensor]:
     """Sequences of different lengths as one right-padded batch.
 

@@ -191,7 +191,7 @@ def _restore_predictor(d: dict) -> DaVinciNetPredictor:
     p.history_ = p.histories_[0]
     p.base_model_ = _restore_base(d.get("base"))
     p.correction_scales_ = list(d.get("correction_scales") or [1.0] * len(p.models_))
-    p.angles_ = d.get("angles", p.angles if isinstance(p.angles, str) else p.angles[0])
+    p.angles_ = d.get("angles", p._angle_choices()[0])
     p.angle_scores_ = dict(d.get("angle_scores") or {})
     p.rotation_ = None  # training augmentation only
     p.n_train_windows_ = d["n_train_windows"]

@@ -51,7 +51,8 @@ from dvbase.data import TrialSet, make_windows
 from dvbase.forecast import STATE, TRAJECTORY, JointPredictor, StateForecast, TrajectoryForecast
 
 from .augment import SceneRotation, interpolate_rows, random_rotations, velocity_columns
-from .base import SHARED, TorchPredictor, add_input_noise, base_window_mean, check_video, float64_copy, make_base
+from .base import (SHARED, TorchPredictor, add_input_noise, base_window_mean, candidates, check_video, float64_copy,
+                   make_base)
 from .fusion import FusionKVE
 from .inputs import (ANGLE_MODES, EULER_NAME, InputLayout, RowTable, Standardizer, check_finite, concat_rows,
                      displacement_scale, expand_angles, step_scale, trial_offsets)
@@ -419,7 +420,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         return FusionKVE(modalities=v.estimator, **self._shared_estimator_params())
 
     def _angle_choices(self) -> tuple:
-        return (self.angles,) if isinstance(self.angles, str) else tuple(self.angles)
+        return candidates(self.angles, ANGLE_MODES, "angles")
 
     @property
     def _angles(self) -> str:
@@ -460,9 +461,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
             raise ValueError(f"rotate_deg must be >= 0, got {self.rotate_deg!r}")
         if not 0 <= self.time_jitter < 1:
             raise ValueError(f"time_jitter must be in [0, 1), got {self.time_jitter!r}")
-        choices = self._angle_choices()
-        if not choices or any(a not in ANGLE_MODES for a in choices):
-            raise ValueError(f"angles must be one of {ANGLE_MODES} or a tuple of them, got {self.angles!r}")
+        self._angle_choices()  # a bad candidate is an error before anything trains
         if self.shrink not in (False, True, "per-step"):
             raise ValueError(f"shrink must be False, True or 'per-step', got {self.shrink!r}")
         if self.select_s is not None and not self.select_s > 0:

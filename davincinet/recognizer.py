@@ -48,7 +48,7 @@ from dvbase.data.trial import UNLABELED
 from dvbase.forecast import ESTIMATE, STATE, StateEstimator, StateForecast
 
 from .augment import SceneRotation, interpolate_rows, random_rotations, velocity_columns
-from .base import add_input_noise, crossfit_beliefs, float64_copy, pad_right
+from .base import add_input_noise, candidates, crossfit_beliefs, float64_copy, pad_right
 from .inputs import EULER_NAME, InputLayout, Standardizer, check_finite, expand_angles
 from .training import fit_module, limit_threads, seed_torch, split_seed
 
@@ -269,10 +269,7 @@ class RNNFilter(StateEstimator):
 
     # ------------------------------------------------------------------ inputs
     def _check_params(self):
-        choices = self._position_choices()
-        if not choices or any(p not in POSITIONS for p in choices):
-            raise ValueError(f"RNNFilter: positions must be one of {POSITIONS} or a tuple of them, "
-                             f"got {self.positions!r}")
+        self._position_choices()  # a bad candidate is an error before anything trains
         for name in ("hidden", "layers", "crop", "crops_per_trial", "batch_size"):
             v = getattr(self, name)
             if int(v) != v or v < 1:
@@ -285,8 +282,7 @@ class RNNFilter(StateEstimator):
             raise ValueError("RNNFilter: rotate_deg and input_noise must be >= 0")
 
     def _position_choices(self) -> tuple:
-        p = self.positions
-        return (p,) if isinstance(p, str) else tuple(p)
+        return candidates(self.positions, POSITIONS, "RNNFilter: positions")
 
     def _raw(self, kinematics, rel_positions, origin, prev_position=None) -> np.ndarray:
         return row_inputs(kinematics, rel_positions, self.layout_.kinematic_names, self.layout_.rate_hz,
