@@ -312,6 +312,9 @@ class OnlinePredictor:
         if not 1 <= self.horizon <= int(predictor.horizon):
             raise ValueError(f"horizon must be in 1..{predictor.horizon}, got {horizon}")
         self.dtype = DTYPES[dtype]
+        if "scene" in predictor._variant().encoders and predictor.scene_input == "noise":
+            raise ValueError("OnlinePredictor: scene_input='noise' is the random-features control of an "
+                             "evaluation, not a model to stream; fit with scene_input='features'")
         self.models = [copy.deepcopy(m).to(self.dtype).eval() for m in predictor._members()]
         self.model = self.models[0]
         enc = predictor._variant().encoders

@@ -41,6 +41,7 @@ take their defaults from it, and ``fit`` passes them on through
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -104,11 +105,31 @@ VARIANTS = {
     "state-qh": Variant(None, ("scene", "roi", "kin"), True, KVE),
     "state-est": Variant(None, (), True, KVE),
 }
-SCENE_INPUTS = ("features", "frames", "keypoints")
+SCENE_INPUTS = ("features", "frames", "keypoints", "noise")
 KEYPOINTS_IMAGE_SIZE = 64
 SHRINK_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
 """Scales of the decoder's correction that ``shrink`` chooses from on the validation user."""
 _MC = ModelConfig  # the model's fields: the defaults of the parameters of the same names
+
+
+def noise_features(trial, dim: int) -> np.ndarray:
+    """Standard normal stand-ins for a trial's frame features: the random-features control.
+
+    Drawn from a generator seeded by the trial's id, so a trial gets the same vectors
+    in every fit, whichever users train, and two trials get different ones.
+
+    Parameters
+    ----------
+    trial : Trial
+    dim : int
+        The size of the features they stand in for.
+
+    Returns
+    -------
+    ndarray, shape (len(trial), dim), float32
+    """
+    rng = np.random.default_rng(zlib.crc32(str(trial.trial_id).encode()))
+    return rng.standard_normal((len(trial), int(dim)), dtype=np.float32)
 
 
 def mix_beliefs(beliefs: torch.Tensor, noise: float, rng: np.random.Generator) -> torch.Tensor:
@@ -181,11 +202,15 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         Frame side for the backbone (its default when None).
     backbone_weights : str, optional
         Weights file (``vgg16`` needs one).
-    scene_input : {"features", "frames", "keypoints"}, default "features"
+    scene_input : {"features", "frames", "keypoints", "noise"}, default "features"
         Frozen backbone features (cached); frames through the backbone trained end to
-        end with the model; or frames through the model's own
+        end with the model; frames through the model's own
         :class:`~davincinet.encoders.KeypointCNN` (spatial soft-argmax), trained end
-        to end (``backbone`` then only serves the estimator's vision features).
+        to end (``backbone`` then only serves the estimator's vision features); or,
+        as a control, standard normal vectors of the backbone's feature size in place
+        of its features (:func:`noise_features`: fixed per trial and row, no video
+        read), which says what the scene encoder gains from the frames' content.
+        Not streamed by :class:`~davincinet.online.OnlinePredictor`.
     probabilistic : bool, default False
         A mean and variance head (Gaussian NLL); forecasts then carry a diagonal
         covariance.
@@ -404,12 +429,14 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
     def needs_video(self) -> bool:
         """Whether ``fit`` and ``predict`` need the trials' video.
 
-        True when the variant has a scene or RoI encoder, or its state estimator
+        True when the variant has a RoI encoder, a scene encoder that reads the frames
+        (any ``scene_input`` but ``"noise"``), or its state estimator
         (``estimator``, or the default one) reads the ``vision`` modality.
         """
         v = self._variant()
         est = self._estimator_template()
-        return bool(v.encoders & {"scene", "roi"}) or (est is not None and "vision" in getattr(est, "modalities", ()))
+        video = {"roi"} if self.scene_input == "noise" else {"scene", "roi"}
+        return bool(v.encoders & video) or (est is not None and "vision" in getattr(est, "modalities", ()))
 
     def _estimator_template(self):
         v = self._variant()
@@ -475,6 +502,10 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
 
         if self.scene_input == "features":
             return self._feature_key
+        if self.scene_input == "noise":
+            from .vision.backbones import OUT_FEATURES
+
+            return f"noise@{OUT_FEATURES[self.backbone]}"
         if self.scene_input == "keypoints":
             return f"frames@{self.image_size or KEYPOINTS_IMAGE_SIZE}"
         size = self.image_size or DEFAULT_IMAGE_SIZE[self.backbone]
@@ -492,6 +523,9 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
 
             if self.scene_input == "features":
                 trials = self._frame_features(trials)
+            elif self.scene_input == "noise":
+                key, dim = self._scene_key, int(self._scene_key.split("@")[1])
+                trials = trials.map(lambda t: t.replace(features={**t.features, key: noise_features(t, dim)}))
             else:
                 trials = frame_stack(trials, image_size=int(self._scene_key.split("@")[1]),
                                      cache_dir=self.cache_dir, progress=self.progress)
@@ -520,7 +554,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         if beliefs is not None:
             arrays["beliefs"] = np.concatenate(beliefs).astype(np.float32)
         if "scene" in enc:
-            if self.scene_input == "features":
+            if self.scene_input in ("features", "noise"):
                 arrays["scene"] = self.scene_scaler_(concat_rows(
                     trials, lambda t: t.features[self._scene_key])).astype(np.float32)
             else:
@@ -759,7 +793,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         self.step_scale_ = step_scale(pos, trial_offsets(train), lengths, int(self.horizon), self.pos_scale_)
         self.inc_scale_ = displacement_scale(pos, trial_offsets(train), lengths, 1)
         self.scene_scaler_ = None
-        if "scene" in v.encoders and self.scene_input == "features":
+        if "scene" in v.encoders and self.scene_input in ("features", "noise"):
             self.scene_scaler_ = Standardizer.fit(concat_rows(train, lambda t: t.features[self._scene_key]))
 
         # the classical forecast the decoder corrects, fit on the same users

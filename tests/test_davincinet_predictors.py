@@ -144,6 +144,34 @@ def test_end_to_end_scene_backbone_trains(scene_input, cache, check_data):
     assert np.isfinite(pred.predict_trajectory(w, 5).mean).all()
 
 
+def test_random_features_control_reads_no_video(cache, check_data):
+    from davincinet.online import OnlinePredictor
+    from davincinet.predictors import noise_features
+    from davincinet.vision.backbones import OUT_FEATURES
+
+    users = check_data.users()
+    train, valid = check_data.select(users=users[:2]), check_data.select(users=users[1])
+    a, b = train[0], train[1]
+    na = noise_features(a, 7)
+    assert na.shape == (len(a), 7) and na.dtype == np.float32
+    np.testing.assert_array_equal(na, noise_features(a, 7))  # the same vectors in every fit
+    assert not np.allclose(na[:5], noise_features(b, 7)[:5])  # and another trial's are others
+    assert abs(na.mean()) < 0.2 and abs(na.std() - 1) < 0.2
+
+    pred = tiny("scene", cache, scene_input="noise")
+    assert not pred.needs_video and tiny("scene", cache).needs_video
+    assert tiny("full", cache, scene_input="noise").needs_video  # the RoI crops still read frames
+    no_video = train.map(lambda t: t.replace(video=None))
+    pred.fit(no_video, valid.map(lambda t: t.replace(video=None)))
+    assert pred.model_.config.scene_in == OUT_FEATURES[pred.backbone]
+    w = make_windows(check_data.select(users=users[2]).map(lambda t: t.replace(video=None)), t_obs=10, horizon=5)
+    fc = pred.predict_trajectory(w, 5).mean
+    assert np.isfinite(fc).all()
+    np.testing.assert_array_equal(fc, pred.predict_trajectory(w, 5).mean)
+    with pytest.raises(ValueError, match="random-features control"):
+        OnlinePredictor(pred)
+
+
 def test_methods_are_registered():
     from benchmarks import registry
 
