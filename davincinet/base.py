@@ -309,21 +309,21 @@ def candidates(value, allowed, what: str) -> tuple:
 
     Parameters
     ----------
-    value : str or sequence of str
-    allowed : tuple of str
+    value : str, bool or a tuple or list of them
+    allowed : tuple
     what : str
         The parameter, as the error names it.
 
     Returns
     -------
-    tuple of str
+    tuple
 
     Raises
     ------
     ValueError
         No candidate, or one not in ``allowed``.
     """
-    choices = (value,) if isinstance(value, str) else tuple(value)
+    choices = tuple(value) if isinstance(value, (tuple, list)) else (value,)
     if not choices or any(c not in allowed for c in choices):
         raise ValueError(f"{what} must be one of {allowed} or a tuple of them, got {value!r}")
     return choices

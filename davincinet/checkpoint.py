@@ -87,11 +87,14 @@ def _estimator_state(est: FusionKVE) -> dict:
         "nets": {m: {"n_in": int(net.inp.in_channels), "state_dict": net.state_dict()}
                  for m, net in est.nets_.items()},
         "histories": {m: h.to_dict() for m, h in est.histories_.items()},
+        "positions": est._positions,
+        # keys are "relative", True or False: stored as pairs (a dict's keys must be strings)
+        "position_scores": [[k, float(v)] for k, v in getattr(est, "position_scores_", {}).items()],
     }
 
 
 def _restore_estimator(d: dict) -> FusionKVE:
-    est = FusionKVE(**_tuples(d["params"], ("modalities",)))
+    est = FusionKVE(**_tuples(d["params"], ("modalities", "positions")))
     est.layout_ = InputLayout.from_dict(d["layout"])
     est.modalities_ = tuple(d["modalities"])
     est.state_names_ = tuple(d["state_names"])
@@ -104,6 +107,8 @@ def _restore_estimator(d: dict) -> FusionKVE:
         net.load_state_dict(nd["state_dict"])
         est.nets_[m] = net.eval()
     est.histories_ = {m: FitHistory(**h) for m, h in d["histories"].items()}
+    est.positions_ = d.get("positions", est._position_choices()[0])
+    est.position_scores_ = {k: v for k, v in d.get("position_scores") or []}
     est._nets64 = None
     return est
 

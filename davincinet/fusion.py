@@ -25,6 +25,7 @@ selected on a validation user. As built here:
 
 from __future__ import annotations
 
+import copy
 import itertools
 
 import numpy as np
@@ -36,8 +37,8 @@ from dvbase.data import TrialSet
 from dvbase.data.trial import UNLABELED
 from dvbase.forecast import StateEstimator
 
-from .base import (SHARED, TorchPredictor, add_input_noise, check_video, crossfit_beliefs, float64_copy,
-                   pad_right, resolve_memory)
+from .base import (SHARED, TorchPredictor, add_input_noise, candidates, check_video, crossfit_beliefs,
+                   float64_copy, pad_right, resolve_memory)
 from .inputs import InputLayout, Standardizer, check_finite, expand_angles
 from .tcn import CausalTCN
 from .training import FitHistory, fit_module, limit_threads, seed_torch, shuffled_batches, split_seed
@@ -148,10 +149,13 @@ class FusionKVE(TorchPredictor, StateEstimator):
     angles : {"sincos", "raw", "drop"}, default "sincos"
         Euler-angle inputs as sine and cosine, as they are, or left out
         (:func:`davincinet.inputs.expand_angles`).
-    positions : {"relative", True, False}, default "relative"
+    positions : {"relative", True, False} or tuple of them, default "relative"
         The kinematics modality also reads the tool-tip positions (``targets``):
         relative to the trial's first row (which removes each setup's offset), as
-        they are (True), or not at all.
+        they are (True), or not at all. A tuple is a choice made on the validation
+        user: the kinematics net is trained once per candidate (its epoch chosen as
+        usual) and the one with the lower early-stopping score is kept
+        (``positions_``); without a validation user, the first candidate.
     input_noise : float, default 0.0
         Standard deviation of Gaussian noise added to the standardised kinematics and
         vision inputs while training (augmentation against memorising trials).
@@ -171,6 +175,15 @@ class FusionKVE(TorchPredictor, StateEstimator):
     random_state : int, default 0
     device : str, default "cpu"
     progress : bool, default False
+
+    Attributes
+    ----------
+    positions_ : {"relative", True, False}
+        The position inputs of the kinematics net (the validation user's choice
+        among ``positions``).
+    position_scores_ : dict
+        Each candidate's early-stopping score on the validation user (the lower,
+        the better; empty without a choice).
     """
 
     _float64_copies = ("_nets64",)  # float64 copies of nets_, rebuilt on demand
@@ -210,8 +223,7 @@ class FusionKVE(TorchPredictor, StateEstimator):
     def _resolve_modalities(self, train: TrialSet) -> tuple:
         if self.stop_on not in ("accuracy", "loss"):
             raise ValueError(f"FusionKVE: stop_on must be 'accuracy' or 'loss', got {self.stop_on!r}")
-        if self.positions not in ("relative", True, False):
-            raise ValueError(f"FusionKVE: positions must be 'relative', True or False, got {self.positions!r}")
+        self._position_choices()
         mods = tuple(self.modalities) if not isinstance(self.modalities, str) else (self.modalities,)
         bad = [m for m in mods if m not in MODALITIES]
         if bad or not mods:
@@ -224,12 +236,20 @@ class FusionKVE(TorchPredictor, StateEstimator):
             check_video(train, "FusionKVE: the vision modality", "load them with video")
         return tuple(m for m in MODALITIES if m in mods)
 
+    def _position_choices(self) -> tuple:
+        return candidates(self.positions, ("relative", True, False), "FusionKVE: positions")
+
+    @property
+    def _positions(self):
+        """The fitted position inputs (fits made before the choice existed: ``positions``)."""
+        return getattr(self, "positions_", self.positions)
+
     def _raw_inputs(self, trial, modality: str) -> np.ndarray:
         if modality == "kinematics":
             kin = expand_angles(trial.kinematics, trial.kinematic_names, self.angles)
-            if self.positions is False:
+            if self._positions is False:
                 return kin
-            pos = trial.targets - trial.targets[:1] if self.positions == "relative" else trial.targets
+            pos = trial.targets - trial.targets[:1] if self._positions == "relative" else trial.targets
             return np.concatenate([kin, pos], axis=1)
         if modality == "vision":
             return np.asarray(trial.features[self._feature_key], dtype=np.float64)
@@ -241,7 +261,8 @@ class FusionKVE(TorchPredictor, StateEstimator):
         return x if scaler is None else scaler(x)
 
     # ------------------------------------------------------------ fit
-    _FITTED = ("layout_", "modalities_", "state_names_", "scalers_", "nets_", "histories_", "weights_")
+    _FITTED = ("layout_", "modalities_", "state_names_", "scalers_", "nets_", "histories_", "weights_",
+               "positions_", "position_scores_")
 
     def _memo_key(self, train: TrialSet, valid: TrialSet | None, mods: tuple) -> tuple:
         def data(ts):
@@ -302,17 +323,32 @@ class FusionKVE(TorchPredictor, StateEstimator):
         self.modalities_ = mods
         self.state_names_ = tuple(train.state_names)
         K = len(self.state_names_)
-        self.scalers_ = {}
+        has_valid = valid is not None and len(valid)
+        choices = self._position_choices() if has_valid and "kinematics" in mods else self._position_choices()[:1]
+        self.scalers_, self.nets_, self.histories_, self.position_scores_ = {}, {}, {}, {}
         for m in mods:
-            if m != "events":
-                self.scalers_[m] = Standardizer.fit(np.concatenate([self._raw_inputs(t, m) for t in train]))
-        self.nets_, self.histories_ = {}, {}
-        for m in mods:
-            seed_torch(split_seed(self.random_state, "net", m))
-            net = CausalTCN(self._inputs(train[0], m).shape[1], K, self.hidden, self.levels,
-                            self.kernel_size, self.dropout).to(self.device)
-            self.histories_[m] = self._train_net(net, m, train, valid)
-            self.nets_[m] = net.cpu()
+            best = None
+            for positions in (choices if m == "kinematics" else (None,)):
+                if m == "kinematics":
+                    self.positions_ = positions
+                if m != "events":
+                    self.scalers_[m] = Standardizer.fit(np.concatenate([self._raw_inputs(t, m) for t in train]))
+                seed_torch(split_seed(self.random_state, "net", m))
+                net = CausalTCN(self._inputs(train[0], m).shape[1], K, self.hidden, self.levels,
+                                self.kernel_size, self.dropout).to(self.device)
+                history = self._train_net(net, m, train, valid)
+                score = min(history.valid_loss) if history.valid_loss else 0.0
+                if len(choices) > 1 and m == "kinematics":
+                    self.position_scores_[positions] = score
+                if best is None or score < best[0]:  # ties keep the earlier candidate
+                    best = (score, positions, self.scalers_.get(m), net.cpu(), history)
+            _, positions, scaler, self.nets_[m], self.histories_[m] = best
+            if m == "kinematics":
+                self.positions_ = positions
+            if scaler is not None:
+                self.scalers_[m] = scaler
+        if "kinematics" not in mods:
+            self.positions_ = choices[0]
         self._nets64 = None
         if valid is not None and len(valid):
             probs = [np.concatenate(p) for p in zip(*[self._modality_probs(t) for t in valid])]
@@ -427,4 +463,7 @@ class FusionKVE(TorchPredictor, StateEstimator):
         def adopt(inner):
             inner.weights_ = self.weights_
 
-        return crossfit_beliefs(self, train, valid, n_splits, adopt)
+        # the inner fits read the position inputs chosen here instead of choosing again
+        fixed = copy.copy(self)
+        fixed.positions = self._positions
+        return crossfit_beliefs(fixed, train, valid, n_splits, adopt)

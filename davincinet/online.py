@@ -213,9 +213,9 @@ class OnlineEstimator:
             if m == "kinematics":
                 x = expand_angles(np.asarray(kinematics, np.float64)[None], est.layout_.kinematic_names,
                                   est.angles)[0]
-                if est.positions is not False:
+                if est._positions is not False:
                     pos = np.asarray(targets, np.float64)
-                    if est.positions == "relative":
+                    if est._positions == "relative":
                         if self.first_targets is None:
                             self.first_targets = pos
                         pos = pos - self.first_targets

@@ -117,6 +117,38 @@ def test_estimator_checkpoint_and_layout_errors(data, cache, tmp_path):
         load_checkpoint(tmp_path / "missing.pt")
 
 
+def test_estimator_position_inputs_are_chosen_on_the_validation_user(data, cache, tmp_path):
+    train, valid, test = data
+    kw = dict(modalities=("kinematics",), epochs=3, hidden=8, levels=2, cache_dir=cache, memory=None)
+    both = FusionKVE(positions=("relative", True), **kw).fit(train, valid)
+    singles = {p: FusionKVE(positions=p, **kw).fit(train, valid) for p in ("relative", True)}
+    assert set(both.position_scores_) == {"relative", True}
+    for p, single in singles.items():  # each candidate's score is its own fit's early-stopping score
+        assert both.position_scores_[p] == min(single.histories_["kinematics"].valid_loss)
+    kept = min(("relative", True), key=lambda p: both.position_scores_[p])
+    assert both.positions_ == kept and both.positions == ("relative", True)
+    trial = test[0]
+    np.testing.assert_allclose(both.filter_trial(trial), singles[kept].filter_trial(trial), atol=1e-12)
+    # streamed row by row with the chosen inputs; a checkpoint keeps the choice
+    online = OnlineEstimator(both)
+    stream = np.stack([online.step(trial.kinematics[t], trial.targets[t]) for t in range(len(trial))])
+    np.testing.assert_allclose(stream, both.filter_trial(trial), atol=1e-9)
+    back = load_checkpoint(save_checkpoint(both, tmp_path / "est.pt"))
+    assert back.positions_ == kept and back.position_scores_ == both.position_scores_
+    np.testing.assert_array_equal(back.filter_trial(trial), both.filter_trial(trial))
+    # the cross-fitted estimators read the chosen inputs (they do not choose again)
+    fixed = FusionKVE(positions=kept, **kw).fit(train, valid)
+    fixed.weights_ = both.weights_
+    for a, b in zip(both.crossfit_beliefs(train, valid, 2), fixed.crossfit_beliefs(train, valid, 2)):
+        np.testing.assert_allclose(a, b, atol=1e-12)
+    # no validation user: the first candidate, no scores
+    alone = FusionKVE(positions=(True, "relative"), **kw).fit(train)
+    assert alone.positions_ is True and alone.position_scores_ == {}
+    for bad in ((), ("absolute",), "both"):
+        with pytest.raises(ValueError, match="positions"):
+            FusionKVE(positions=bad, **kw).fit(train, valid)
+
+
 def _stream_vs_batch(pred, trial, atol):
     online = OnlinePredictor(pred)
     ticks = online.run(trial)
