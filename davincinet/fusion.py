@@ -323,32 +323,13 @@ class FusionKVE(TorchPredictor, StateEstimator):
         self.modalities_ = mods
         self.state_names_ = tuple(train.state_names)
         K = len(self.state_names_)
-        has_valid = valid is not None and len(valid)
-        choices = self._position_choices() if has_valid and "kinematics" in mods else self._position_choices()[:1]
         self.scalers_, self.nets_, self.histories_, self.position_scores_ = {}, {}, {}, {}
+        choices = self._position_choices()
+        self.positions_ = choices[0]
         for m in mods:
-            best = None
-            for positions in (choices if m == "kinematics" else (None,)):
-                if m == "kinematics":
-                    self.positions_ = positions
-                if m != "events":
-                    self.scalers_[m] = Standardizer.fit(np.concatenate([self._raw_inputs(t, m) for t in train]))
-                seed_torch(split_seed(self.random_state, "net", m))
-                net = CausalTCN(self._inputs(train[0], m).shape[1], K, self.hidden, self.levels,
-                                self.kernel_size, self.dropout).to(self.device)
-                history = self._train_net(net, m, train, valid)
-                score = min(history.valid_loss) if history.valid_loss else 0.0
-                if len(choices) > 1 and m == "kinematics":
-                    self.position_scores_[positions] = score
-                if best is None or score < best[0]:  # ties keep the earlier candidate
-                    best = (score, positions, self.scalers_.get(m), net.cpu(), history)
-            _, positions, scaler, self.nets_[m], self.histories_[m] = best
-            if m == "kinematics":
-                self.positions_ = positions
-            if scaler is not None:
-                self.scalers_[m] = scaler
-        if "kinematics" not in mods:
-            self.positions_ = choices[0]
+            self._fit_modality(m, train, valid, K)
+        if len(choices) > 1 and "kinematics" in mods and valid is not None and len(valid):
+            self._choose_positions(choices, train, valid, K)
         self._nets64 = None
         if valid is not None and len(valid):
             probs = [np.concatenate(p) for p in zip(*[self._modality_probs(t) for t in valid])]
@@ -356,6 +337,34 @@ class FusionKVE(TorchPredictor, StateEstimator):
             self.weights_ = select_weights(probs, labels, self.weight_step)
         else:
             self.weights_ = np.full(len(mods), 1.0 / len(mods))
+
+    def _fit_modality(self, m: str, train: TrialSet, valid: TrialSet | None, K: int) -> None:
+        """Fit modality ``m``'s scaler (not for events) and net, with the current ``positions_``."""
+        if m != "events":
+            self.scalers_[m] = Standardizer.fit(np.concatenate([self._raw_inputs(t, m) for t in train]))
+        seed_torch(split_seed(self.random_state, "net", m))
+        net = CausalTCN(self._inputs(train[0], m).shape[1], K, self.hidden, self.levels,
+                        self.kernel_size, self.dropout).to(self.device)
+        self.histories_[m] = self._train_net(net, m, train, valid)
+        self.nets_[m] = net.cpu()
+
+    def _choose_positions(self, choices: tuple, train: TrialSet, valid: TrialSet, K: int) -> None:
+        """Fit the kinematics net for every other candidate; keep the lowest early-stopping score.
+
+        The kinematics net of ``choices[0]`` is fitted already; sets ``positions_``,
+        ``position_scores_`` and the kept candidate's scaler, net and history.
+        """
+        def kept():
+            return self.scalers_["kinematics"], self.nets_["kinematics"], self.histories_["kinematics"]
+
+        fits = {choices[0]: kept()}
+        for positions in choices[1:]:
+            self.positions_ = positions
+            self._fit_modality("kinematics", train, valid, K)
+            fits[positions] = kept()
+        self.position_scores_ = {p: min(f[2].valid_loss) for p, f in fits.items()}
+        self.positions_ = min(choices, key=self.position_scores_.get)  # ties keep the earlier candidate
+        self.scalers_["kinematics"], self.nets_["kinematics"], self.histories_["kinematics"] = fits[self.positions_]
 
     def _sequences(self, trials, modality):
         xs = [torch.as_tensor(self._inputs(t, modality), dtype=torch.float32) for t in trials]
