@@ -45,7 +45,8 @@ RECIPE = dict(base="kf-singer", select_s=0.3, shrink="per-step", trajectory_norm
               time_jitter=0.1, ensemble=2)
 
 
-@parametrize_with_checks({**{v: tiny(v, CACHE) for v in VARIANTS}, "kin-recipe": tiny("kin", CACHE, **RECIPE)},
+@parametrize_with_checks({**{v: tiny(v, CACHE) for v in VARIANTS}, "kin-recipe": tiny("kin", CACHE, **RECIPE),
+                          "scene-noise": tiny("scene", CACHE, scene_input="noise")},
                          horizon=5, t_obs=10)
 def test_every_variant_conforms(check, check_data):
     check(check_data)
@@ -56,7 +57,9 @@ def test_variant_tasks(variant):
     assert tiny(variant, CACHE).tasks == VARIANTS[variant].tasks
 
 
-@parametrize_with_checks({"fusion-kve": FusionKVE(cache_dir=CACHE, **TINY_EST)}, horizon=5, t_obs=10)
+@parametrize_with_checks({"fusion-kve": FusionKVE(cache_dir=CACHE, **TINY_EST),
+                          "fusion-k-positions": FusionKVE(modalities=("kinematics",), positions=("relative", True),
+                                                          cache_dir=CACHE, **TINY_EST)}, horizon=5, t_obs=10)
 def test_fusion_kve_conforms(check, check_data):
     check(check_data)
 
