@@ -33,7 +33,10 @@ RECIPE = dict(base="kf-singer", select_s=1.0, shrink="per-step", trajectory_norm
 """The training recipe of the trajectory rows' ``paper`` preset (the architecture is the paper's)."""
 PAPER_VISION = dict(backbone="efficientnet-lite0")  # frozen ImageNet features (the paper: VGG-16's)
 QUICK_ESTIMATOR = dict(hidden=16, levels=4, epochs=6, lr=1e-2, patience=2, batch_size=8)
-PAPER_ESTIMATOR = dict(hidden=32, levels=5, dropout=0.3, epochs=60, lr=3e-3, patience=10, batch_size=4)
+PAPER_ESTIMATOR = dict(hidden=32, levels=5, dropout=0.3, epochs=60, lr=3e-3, patience=10, batch_size=4,
+                       positions=("relative", True))
+"""The paper preset's Fusion-KVE: the kinematics modality reads the tool-tip positions relative to the
+trial's first row or as recorded, whichever the validation user prefers (docs/davincinet.md)."""
 
 
 def _presets(variant: str, modalities=None, vision: bool = True, recipe: bool = False) -> dict:
