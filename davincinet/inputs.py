@@ -8,15 +8,12 @@ future row can reach a model.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 
 import numpy as np
 
 from dvbase.data import TrialSet
-
-EULER_NAME = re.compile(r"^e[xyz]\d+$")
-"""Kinematic names of Euler angles (the JIGSAWS loader's ``rotation="euler"``)."""
+from dvbase.data.jigsaws import angle_columns
 
 ANGLE_MODES = ("sincos", "raw", "drop")
 
@@ -156,7 +153,7 @@ def expand_angles(kinematics: np.ndarray, names, mode: str = "sincos") -> np.nda
     X = np.asarray(kinematics, dtype=np.float64)
     if mode == "raw":
         return X
-    ang = [i for i, n in enumerate(names) if EULER_NAME.match(n)]
+    ang = angle_columns(names)
     if not ang:
         return X
     rest = [i for i in range(X.shape[1]) if i not in ang]

@@ -49,13 +49,14 @@ import torch
 from sklearn.base import clone
 
 from dvbase.data import TrialSet, make_windows
+from dvbase.data.jigsaws import angle_columns
 from dvbase.forecast import STATE, TRAJECTORY, JointPredictor, StateForecast, TrajectoryForecast
 
 from .augment import SceneRotation, interpolate_rows, random_rotations, velocity_columns
 from .base import (SHARED, TorchPredictor, add_input_noise, base_window_mean, candidates, check_video, float64_copy,
                    make_base)
 from .fusion import FusionKVE
-from .inputs import (ANGLE_MODES, EULER_NAME, InputLayout, RowTable, Standardizer, check_finite, concat_rows,
+from .inputs import (ANGLE_MODES, InputLayout, RowTable, Standardizer, check_finite, concat_rows,
                      displacement_scale, expand_angles, step_scale, trial_offsets)
 from .encoders import KeypointCNN
 from .model import HISTORY_INPUTS, DaVinciNet, ModelConfig
@@ -620,7 +621,7 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
     def _angle_columns(self) -> dict:
         """Euler-angle columns of the ``kin_raw`` rows and, with ``angles="raw"``, of ``kin``."""
         names = self.layout_.kinematic_names
-        ang = [i for i, n in enumerate(names) if EULER_NAME.match(n)]
+        ang = angle_columns(names)
         return {"kin_raw": ang, "kin": ang if self._angles == "raw" else ()}
 
     def _scaled_velocity(self, name: str, v: np.ndarray, speed: np.ndarray) -> np.ndarray:
@@ -806,7 +807,8 @@ class DaVinciNetPredictor(TorchPredictor, JointPredictor):
         if self.time_jitter > 0 and self.base_model_ is not None:
             base_window_mean(self.base_model_, train[0].targets[None, :2], 1)  # a clear error for another base
         names = list(train.kinematic_names)
-        kept = names if self._angles == "raw" else [n for n in names if not EULER_NAME.match(n)]
+        angle = set(angle_columns(names))
+        kept = names if self._angles == "raw" else [n for i, n in enumerate(names) if i not in angle]
         self._velocity_index_ = {"kin": velocity_columns(kept), "kin_raw": velocity_columns(names)}
 
         def table(trials, beliefs, stride, augment):

@@ -44,12 +44,13 @@ from sklearn.utils.validation import check_is_fitted
 from torch import nn
 
 from dvbase.data import TrialSet
+from dvbase.data.jigsaws import angle_columns
 from dvbase.data.trial import UNLABELED
 from dvbase.forecast import ESTIMATE, STATE, StateEstimator, StateForecast
 
 from .augment import SceneRotation, interpolate_rows, random_rotations, velocity_columns
 from .base import add_input_noise, candidates, crossfit_beliefs, float64_copy, pad_right
-from .inputs import EULER_NAME, InputLayout, Standardizer, check_finite, expand_angles
+from .inputs import InputLayout, Standardizer, check_finite, expand_angles
 from .training import fit_module, limit_threads, seed_torch, split_seed
 
 POSITIONS = ("relative", "absolute", "none")
@@ -299,7 +300,7 @@ class RNNFilter(StateEstimator):
         L = int(min(self.crop, np.floor((T - 1) / pace) + 1))
         start = int(rng.integers(0, int(max(np.floor(T - 1 - pace * (L - 1)), 0)) + 1))  # a whole row
         at = np.minimum(start + pace * np.arange(L), T - 1)
-        ang = [i for i, n in enumerate(trial.kinematic_names) if EULER_NAME.match(n)]
+        ang = angle_columns(trial.kinematic_names)
         kin = interpolate_rows(trial.kinematics, at[None], ang)[0]
         pos = interpolate_rows(trial.targets - trial.targets[:1], at[None])[0]
         if pace != 1.0:

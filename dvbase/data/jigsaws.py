@@ -71,6 +71,15 @@ def kinematic_names(rotation: str = "euler") -> tuple:
     return tuple(names)
 
 
+EULER_NAME = re.compile(r"^e[xyz]\d*$")
+"""Kinematic names of Euler angles (``rotation="euler"`` gives ``ex1`` ... ``ez2``)."""
+
+
+def angle_columns(names) -> list[int]:
+    """Indices of the Euler-angle columns among kinematic ``names``."""
+    return [i for i, n in enumerate(names) if EULER_NAME.match(n)]
+
+
 def convert_raw_kinematics(raw: np.ndarray, rotation: str = "euler"):
     """The paper's inputs and targets from the 76 raw columns.
 

@@ -15,16 +15,9 @@ as missing by :meth:`KinematicFeatures.transform`.
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 
-EULER_NAME = re.compile(r"^e[xyz]\d*$")
-
-
-def angle_columns(names) -> list[int]:
-    """Indices of the Euler-angle columns among kinematic ``names``."""
-    return [i for i, n in enumerate(names) if EULER_NAME.match(n)]
+from ..data.jigsaws import angle_columns
 
 
 def raw_features(trial, angles: str = "sincos", target_position: bool = True,
