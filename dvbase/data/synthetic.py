@@ -39,7 +39,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.signal import lfilter
 
 from .jigsaws import (SOURCE_RATE_HZ, TARGET_NAMES, convert_raw_kinematics, kinematic_names)
 # the video half of the simulator (Scene, project and RenderedVideoSource import from here too)
@@ -315,6 +314,7 @@ def _simulate_trial(rng: np.random.Generator, style: UserStyle, trial_id: str,
         grip[a][s0:] = cur_grip[a]
 
     # tremor: AR(1) band-limited noise, added to the commanded path
+    from scipy.signal import lfilter  # here, not at the top: scipy.signal takes a second to import
     for a in (1, 2):
         pos[a] = pos[a] + lfilter([1.0], [1.0, -0.8], rng.normal(0.0, style.tremor_mm, (T, 3)), axis=0)
     needle_arm[s0:] = holder
