@@ -1582,6 +1582,18 @@ def write_report(out, seed: int | None = None, quoted: bool = True) -> list[Path
         (tables / "paper_comparison.md").unlink(missing_ok=True)
     figures = write_figures(out, cells, manifest, methods, quoted=from_paper)
     written += figures
-    atomic_write_text(out / "summary.md", summary_markdown(manifest, t2, t3, figures, out, t2b=t2b, cells=cells))
+    summary = summary_markdown(manifest, t2, t3, figures, out, t2b=t2b, cells=cells)
+    atomic_write_text(out / "summary.md", summary.rstrip("\n") + _submission_section(out, manifest))
     written.append(out / "summary.md")
     return written
+
+
+def _submission_section(out: Path, manifest: dict) -> str:
+    """The submission's section of a ``dvbench score`` folder (leakage.md after its title), else ''.
+
+    Read back from the folder so that ``dvbench report`` on it keeps the section.
+    """
+    path = out / "leakage.md"
+    if "submission" not in manifest or not path.is_file():
+        return "\n"
+    return "\n\n" + path.read_text().split("\n\n", 1)[-1].rstrip("\n") + "\n"

@@ -11,8 +11,8 @@ in a new results folder::
     OUT/jobs/<name>/<fold>.csv         the submission's rows per fold
     OUT/samples/<method>/<fold>.npz    the submission's sample predictions, the others' copied
     OUT/leakage.md                     the leakage checks (:mod:`benchmarks.leakage`)
-    OUT/summary.md, tables/, figures/  :func:`benchmarks.report.write_report`, then the submission's
-                                       section (how much was scored, the checks) appended to summary.md
+    OUT/summary.md, tables/, figures/  :func:`benchmarks.report.write_report`, with the submission's
+                                       section (how much was scored, the checks) at the end of summary.md
 
 The protocol comes from ``--windows EXPORT.json``, else the submission's sidecar, else
 the ``--against`` run's configuration; whichever it is, the folds and windows are made
@@ -384,9 +384,7 @@ def write_score(out: Path, ctx: ScoreContext, sub, rows: list, samples: dict, di
     atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=2, default=str) + "\n")
     section = submission_markdown(ctx, sub, diag)
     atomic_write_text(out / "leakage.md", f"# Leakage checks: `{sub.method}`\n\n" + section + "\n")
-    write_report(out, seed=int(manifest.get("seed", 0)))
-    summary = (out / "summary.md").read_text()
-    atomic_write_text(out / "summary.md", summary.rstrip("\n") + "\n\n" + section + "\n")
+    write_report(out, seed=int(manifest.get("seed", 0)))  # it appends the section, read from leakage.md
 
 
 def score_submission(submission, *, windows=None, against=None, methods=None, dataset=None, out=None,

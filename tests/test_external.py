@@ -150,6 +150,8 @@ def test_hold_submitted_scores_exactly_as_hold_in_the_run(env, tmp_path, capsys)
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["methods"] == ["hold", "persist-oracle", "hold-ext"] and manifest["submission"]["missing"] == 0
     assert "Leakage checks" in capsys.readouterr().out
+    assert main(["report", str(out)]) == 0  # the report made again keeps the submission's section
+    assert (out / "summary.md").read_text() == summary
 
 
 def _base_lines(env, tmp_path) -> tuple[list[str], Path]:
