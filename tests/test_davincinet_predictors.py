@@ -42,7 +42,7 @@ def tiny(variant, cache, **kw):
 
 
 RECIPE = dict(base="kf-singer", select_s=0.3, shrink="per-step", trajectory_norm="l1", rotate_deg=10.0,
-              time_jitter=0.1, ensemble=2)
+              time_jitter=0.1, ensemble=2, angles=("drop", "sincos"))  # the preset's recipe: every option
 
 
 @parametrize_with_checks({**{v: tiny(v, CACHE) for v in VARIANTS}, "kin-recipe": tiny("kin", CACHE, **RECIPE),
