@@ -383,6 +383,32 @@ def training_curves(pred) -> list:
     return [h.to_dict() for h in hists if hasattr(h, "to_dict")]
 
 
+CHOICES = ("angles_", "positions_")
+"""Fitted attributes that hold an input option chosen on the validation user among candidates."""
+
+
+def validation_choices(pred) -> dict:
+    """The input options a fitted predictor (and its state estimator) chose among candidates.
+
+    Parameters
+    ----------
+    pred : Predictor
+
+    Returns
+    -------
+    dict
+        ``{"angles": "drop", "estimator.positions": True}`` for a daVinciNet model given
+        ``angles=("drop", "sincos")`` and an estimator given ``positions=("relative", True)``;
+        only options given as a tuple of candidates, so empty for most methods.
+    """
+    out = {}
+    for prefix, obj in (("", pred), ("estimator.", getattr(pred, "estimator_", None))):
+        for attr in CHOICES:
+            if obj is not None and hasattr(obj, attr) and isinstance(getattr(obj, attr[:-1], None), tuple):
+                out[prefix + attr[:-1]] = getattr(obj, attr)
+    return out
+
+
 def run_job(job: Job, data: FoldData, cache_dir=None) -> JobResult:
     """Fit (or load), forecast every window of the held-out user, score every horizon.
 
@@ -408,6 +434,9 @@ def run_job(job: Job, data: FoldData, cache_dir=None) -> JobResult:
         training = training_curves(pred)
         if training:
             info["training"] = training
+        chosen = validation_choices(pred)
+        if chosen:
+            info["chosen"] = chosen
         windows = make_windows(data.test, t_obs=job.t_obs, horizon=max(job.horizons))
         if len(windows) == 0:
             raise ValueError(f"user {job.fold} has no window of {job.t_obs} + {max(job.horizons)} rows")

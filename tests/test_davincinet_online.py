@@ -220,3 +220,13 @@ def test_online_float32_is_close(kin_model, data):
     np.testing.assert_allclose(a[-1].trajectory, b[-1].trajectory, atol=1e-3)
     with pytest.raises(ValueError, match="dtype"):
         OnlinePredictor(kin_model, dtype="float16")
+
+
+def test_job_record_names_the_inputs_chosen_on_the_validation_user(recognizer_model, kin_model):
+    from benchmarks.jobs import validation_choices
+
+    est = recognizer_model.estimator_  # rnn-filter chose among positions=("absolute", "relative")
+    assert est.positions_ in ("absolute", "relative") and len(est.position_scores_) == 2
+    assert validation_choices(recognizer_model) == {"estimator.positions": est.positions_}
+    assert validation_choices(kin_model) == {}  # one angle mode and one position input given: nothing chosen
+    assert validation_choices(est) == {"positions": est.positions_}
