@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import time
 
-import numpy as np
 
 
 def _per_call(fn, repeat: int) -> float:
