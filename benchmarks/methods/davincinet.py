@@ -20,6 +20,7 @@ cosine, the epoch of the lowest joint validation loss), reported beside it.
 
 from davincinet.fusion import FusionKVE
 from davincinet.predictors import KVE, DaVinciNetPredictor
+from dvbase.markov import SemiMarkovPredictor
 
 from ..registry import MethodSpec, register
 
@@ -82,3 +83,14 @@ register(MethodSpec(
     "Fusion-KVE causal state estimator (kinematics, vision, events; KV without events)",
     needs=("video",),
     presets={"quick": dict(QUICK_ESTIMATOR), "paper": {**PAPER_ESTIMATOR, **PAPER_VISION}}))
+register(MethodSpec(
+    "fusion-k", FusionKVE,
+    "Fusion-K: Fusion-KVE on kinematics alone, the estimator of davincinet-kin (causal recognition)",
+    presets={name: {"modalities": ("kinematics",), **est}
+             for name, est in (("quick", QUICK_ESTIMATOR), ("paper", PAPER_ESTIMATOR))}))
+register(MethodSpec(
+    "semi-markov-fusion-k", SemiMarkovPredictor,
+    "explicit-duration semi-Markov chain from the state and time-in-state Fusion-K decodes causally",
+    seeded=True,
+    presets={name: {"estimator": FusionKVE(modalities=("kinematics",), **est)}
+             for name, est in (("quick", QUICK_ESTIMATOR), ("paper", PAPER_ESTIMATOR))}))

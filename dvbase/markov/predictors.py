@@ -54,7 +54,9 @@ class _EstimatedHistory:
     oracle = False
 
     def _fit_history(self, train, valid):
-        est = HMMFilter(random_state=self.random_state) if self.estimator is None else clone(self.estimator)
+        est = HMMFilter() if self.estimator is None else clone(self.estimator)
+        if "random_state" in est.get_params(deep=False):  # so that --seeds reaches a learned estimator
+            est.set_params(random_state=self.random_state)
         if ESTIMATE not in getattr(est, "tasks", ()):
             raise ValueError(f"estimator must be a StateEstimator (filter_trial), got {type(est).__name__}")
         if getattr(est, "oracle", False):
@@ -153,8 +155,8 @@ class MarkovChainPredictor(_EstimatedHistory, _ChainForecast):
     alpha : float, default 0.1
         Dirichlet pseudo-count of the transition counts.
     estimator : StateEstimator, optional
-        Decodes the state history (cloned and fit with the predictor);
-        ``HMMFilter(random_state=random_state)`` by default.
+        Decodes the state history (cloned, given this predictor's ``random_state``
+        where it has one, and fit with the predictor); ``HMMFilter()`` by default.
     random_state : int, default 0
 
     Attributes
@@ -199,7 +201,7 @@ class SemiMarkovPredictor(_EstimatedHistory, _SemiMarkovForecast):
     prior_segments : float, default 1.0
         Shrinkage of the ``empirical`` family towards the negative binomial.
     estimator : StateEstimator, optional
-        ``HMMFilter(random_state=random_state)`` by default.
+        As for :class:`MarkovChainPredictor`.
     random_state : int, default 0
 
     Attributes
