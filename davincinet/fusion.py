@@ -236,6 +236,11 @@ class FusionKVE(TorchPredictor, StateEstimator):
             check_video(train, "FusionKVE: the vision modality", "load them with video")
         return tuple(m for m in MODALITIES if m in mods)
 
+    @property
+    def needs_video(self) -> bool:
+        """Whether ``fit`` and ``filter_trials`` need the trials' video (the ``vision`` modality)."""
+        return "vision" in self.modalities
+
     def _position_choices(self) -> tuple:
         return candidates(self.positions, ("relative", True, False), "FusionKVE: positions")
 

@@ -180,15 +180,34 @@ def test_methods_are_registered():
 
     names = registry.names()
     for name in ("davincinet-kin", "davincinet-scene", "davincinet", "davincinet-state-q",
-                 "davincinet-state-est", "fusion-kve"):
+                 "davincinet-state-est", "fusion-kve", "fusion-k", "semi-markov-fusion-k"):
         assert name in names
         spec = registry.get(name)
         for preset in ("quick", "paper"):
             pred = spec.make(preset)
             assert tuple(pred.tasks) == tuple(spec.tasks), name
-            assert ("video" in spec.needs) == bool(getattr(pred, "needs_video", True)), name
+            reads = pred if hasattr(pred, "needs_video") else pred.estimator  # the chain: its estimator
+            assert ("video" in spec.needs) == reads.needs_video, name
     paper = registry.get("davincinet").params("paper")
     assert paper.get("t_obs", 20) == 20 and paper.get("horizon", 20) == 20
+    # davincinet-kin's estimator, alone and under the duration chain: kinematics only, seeded
+    fk = registry.get("fusion-k").make("paper")
+    assert fk.modalities == ("kinematics",) and not registry.get("fusion-k").needs
+    chain = registry.get("semi-markov-fusion-k")
+    assert chain.per_seed and chain.make("paper").estimator.get_params() == fk.get_params()
+
+
+def test_a_markov_predictor_seeds_its_learned_estimator(check_data):
+    from dvbase.markov import SemiMarkovPredictor
+
+    users = check_data.users()
+    train, valid = check_data.select(users=users[:2]), check_data.select(users=users[2])
+    est = FusionKVE(modalities=("kinematics",), random_state=7, **TINY_EST)
+    fits = [SemiMarkovPredictor(estimator=est, random_state=s).fit(train, valid) for s in (0, 1, 1)]
+    assert [f.estimator_.random_state for f in fits] == [0, 1, 1] and est.random_state == 7
+    w = make_windows(check_data.select(users=users[2]), t_obs=10, horizon=5)
+    p0, p1, p1b = (f.predict_states(w, 5).probs for f in fits)
+    assert np.array_equal(p1, p1b) and not np.array_equal(p0, p1)  # the seed reaches the estimator's fit
 
 
 def test_fusion_fits_are_remembered(cache, check_data):

@@ -68,7 +68,8 @@ def header(path):
 
 def test_which_methods_run_per_seed():
     per_seed = {s.name: s.per_seed for s in registry.all_specs()}
-    assert all(per_seed[m] for m in ("gru", "gru-kf", "davincinet-kin", "davincinet", "fusion-kve"))
+    assert all(per_seed[m] for m in ("gru", "gru-kf", "davincinet-kin", "davincinet", "fusion-kve", "fusion-k",
+                                      "semi-markov-fusion-k"))
     # deterministic fits: their random_state (the Markov / HMM ones) does not change them in the suite
     assert not any(per_seed[m] for m in ("hold", "kf-cv", "kf-singer", "kf-imm", "markov", "hmm", "hmm-filter"))
     assert MethodSpec("x", NoisyVelocity, "has random_state, not seeded").per_seed is False
