@@ -85,7 +85,7 @@ register(MethodSpec(
     presets={"quick": dict(QUICK_ESTIMATOR), "paper": {**PAPER_ESTIMATOR, **PAPER_VISION}}))
 register(MethodSpec(
     "fusion-k", FusionKVE,
-    "Fusion-K: Fusion-KVE on kinematics alone, the estimator of davincinet-kin (causal recognition)",
+    "Fusion-K: Fusion-KVE on kinematics alone, as davincinet-kin's estimator (here with sin/cos Euler angles)",
     presets={name: {"modalities": ("kinematics",), **est}
              for name, est in (("quick", QUICK_ESTIMATOR), ("paper", PAPER_ESTIMATOR))}))
 register(MethodSpec(
