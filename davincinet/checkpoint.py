@@ -90,11 +90,13 @@ def _estimator_state(est: FusionKVE) -> dict:
         "positions": est._positions,
         # keys are "relative", True or False: stored as pairs (a dict's keys must be strings)
         "position_scores": [[k, float(v)] for k, v in getattr(est, "position_scores_", {}).items()],
+        "angles": est._angles,
+        "angle_scores": {k: float(v) for k, v in getattr(est, "angle_scores_", {}).items()},
     }
 
 
 def _restore_estimator(d: dict) -> FusionKVE:
-    est = FusionKVE(**_tuples(d["params"], ("modalities", "positions")))
+    est = FusionKVE(**_tuples(d["params"], ("modalities", "positions", "angles")))
     est.layout_ = InputLayout.from_dict(d["layout"])
     est.modalities_ = tuple(d["modalities"])
     est.state_names_ = tuple(d["state_names"])
@@ -109,6 +111,8 @@ def _restore_estimator(d: dict) -> FusionKVE:
     est.histories_ = {m: FitHistory(**h) for m, h in d["histories"].items()}
     est.positions_ = d.get("positions", est._position_choices()[0])
     est.position_scores_ = {k: v for k, v in d.get("position_scores") or []}
+    est.angles_ = d.get("angles", est._angle_choices()[0])
+    est.angle_scores_ = dict(d.get("angle_scores") or {})
     est._nets64 = None
     return est
 

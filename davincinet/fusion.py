@@ -39,7 +39,7 @@ from dvbase.forecast import StateEstimator
 
 from .base import (SHARED, TorchPredictor, add_input_noise, candidates, check_video, crossfit_beliefs,
                    float64_copy, pad_right, resolve_memory)
-from .inputs import InputLayout, Standardizer, check_finite, expand_angles
+from .inputs import ANGLE_MODES, InputLayout, Standardizer, check_finite, expand_angles
 from .tcn import CausalTCN
 from .training import FitHistory, fit_module, limit_threads, seed_torch, shuffled_batches, split_seed
 
@@ -146,9 +146,11 @@ class FusionKVE(TorchPredictor, StateEstimator):
         Its input side (the backbone's default).
     backbone_weights : str, optional
         Weights file for the backbone (``vgg16`` needs one).
-    angles : {"sincos", "raw", "drop"}, default "sincos"
-        Euler-angle inputs as sine and cosine, as they are, or left out
-        (:func:`davincinet.inputs.expand_angles`).
+    angles : {"sincos", "raw", "drop"} or tuple of them, default "sincos"
+        Euler-angle inputs of the kinematics modality as sine and cosine, as they
+        are, or left out (:func:`davincinet.inputs.expand_angles`). A tuple is a
+        choice made on the validation user as for ``positions``, after it (with the
+        chosen positions): ``angles_``, ``angle_scores_``.
     positions : {"relative", True, False} or tuple of them, default "relative"
         The kinematics modality also reads the tool-tip positions (``targets``):
         relative to the trial's first row (which removes each setup's offset), as
@@ -184,6 +186,10 @@ class FusionKVE(TorchPredictor, StateEstimator):
     position_scores_ : dict
         Each candidate's early-stopping score on the validation user (the lower,
         the better; empty without a choice).
+    angles_ : {"sincos", "raw", "drop"}
+        The angle inputs of the kinematics net (the choice among ``angles``).
+    angle_scores_ : dict
+        As ``position_scores_``, for ``angles``.
     """
 
     _float64_copies = ("_nets64",)  # float64 copies of nets_, rebuilt on demand
@@ -192,7 +198,7 @@ class FusionKVE(TorchPredictor, StateEstimator):
                  dropout: float = 0.1, epochs: int = 60, batch_size: int = 4, lr: float = 3e-3,
                  weight_decay: float = 1e-4, patience: int = 10, weight_step: float = 0.1,
                  backbone: str = "small-cnn", image_size: int | None = None, backbone_weights=None,
-                 angles: str = "sincos", positions="relative", input_noise: float = 0.0,
+                 angles="sincos", positions="relative", input_noise: float = 0.0,
                  stop_on: str = "accuracy", cache_dir=None, memory=SHARED, random_state: int = 0,
                  device: str = "cpu", progress: bool = False):
         self.modalities = modalities
@@ -244,14 +250,22 @@ class FusionKVE(TorchPredictor, StateEstimator):
     def _position_choices(self) -> tuple:
         return candidates(self.positions, ("relative", True, False), "FusionKVE: positions")
 
+    def _angle_choices(self) -> tuple:
+        return candidates(self.angles, ANGLE_MODES, "FusionKVE: angles")
+
     @property
     def _positions(self):
         """The fitted position inputs (fits made before the choice existed: ``positions``)."""
         return getattr(self, "positions_", self.positions)
 
+    @property
+    def _angles(self) -> str:
+        """The fitted angle inputs (fits made before the choice existed: ``angles``)."""
+        return getattr(self, "angles_", self.angles)
+
     def _raw_inputs(self, trial, modality: str) -> np.ndarray:
         if modality == "kinematics":
-            kin = expand_angles(trial.kinematics, trial.kinematic_names, self.angles)
+            kin = expand_angles(trial.kinematics, trial.kinematic_names, self._angles)
             if self._positions is False:
                 return kin
             pos = trial.targets - trial.targets[:1] if self._positions == "relative" else trial.targets
@@ -267,7 +281,7 @@ class FusionKVE(TorchPredictor, StateEstimator):
 
     # ------------------------------------------------------------ fit
     _FITTED = ("layout_", "modalities_", "state_names_", "scalers_", "nets_", "histories_", "weights_",
-               "positions_", "position_scores_")
+               "positions_", "position_scores_", "angles_", "angle_scores_")
 
     def _memo_key(self, train: TrialSet, valid: TrialSet | None, mods: tuple) -> tuple:
         def data(ts):
@@ -328,13 +342,16 @@ class FusionKVE(TorchPredictor, StateEstimator):
         self.modalities_ = mods
         self.state_names_ = tuple(train.state_names)
         K = len(self.state_names_)
-        self.scalers_, self.nets_, self.histories_, self.position_scores_ = {}, {}, {}, {}
-        choices = self._position_choices()
-        self.positions_ = choices[0]
+        self.scalers_, self.nets_, self.histories_ = {}, {}, {}
+        self.position_scores_, self.angle_scores_ = {}, {}
+        choices = {"positions": self._position_choices(), "angles": self._angle_choices()}
+        self.positions_, self.angles_ = choices["positions"][0], choices["angles"][0]
         for m in mods:
             self._fit_modality(m, train, valid, K)
-        if len(choices) > 1 and "kinematics" in mods and valid is not None and len(valid):
-            self._choose_positions(choices, train, valid, K)
+        if "kinematics" in mods and valid is not None and len(valid):
+            for name in ("positions", "angles"):  # one after the other: 2 + 1 fits for two pairs, not 4
+                if len(choices[name]) > 1:
+                    self._choose_input(name, choices[name], train, valid, K)
         self._nets64 = None
         if valid is not None and len(valid):
             probs = [np.concatenate(p) for p in zip(*[self._modality_probs(t) for t in valid])]
@@ -353,23 +370,28 @@ class FusionKVE(TorchPredictor, StateEstimator):
         self.histories_[m] = self._train_net(net, m, train, valid)
         self.nets_[m] = net.cpu()
 
-    def _choose_positions(self, choices: tuple, train: TrialSet, valid: TrialSet, K: int) -> None:
-        """Fit the kinematics net for every other candidate; keep the lowest early-stopping score.
+    def _choose_input(self, name: str, choices: tuple, train: TrialSet, valid: TrialSet, K: int) -> None:
+        """Fit the kinematics net for every other candidate of input ``name``; keep the lowest
+        early-stopping score.
 
-        The kinematics net of ``choices[0]`` is fitted already; sets ``positions_``,
-        ``position_scores_`` and the kept candidate's scaler, net and history.
+        ``name`` is "positions" or "angles". The kinematics net of the current inputs
+        (``choices[0]``) is fitted already; sets ``positions_`` / ``angles_``, their
+        ``position_scores_`` / ``angle_scores_`` and the kept candidate's scaler, net and history.
         """
+        attr, scores = {"positions": ("positions_", "position_scores_"), "angles": ("angles_", "angle_scores_")}[name]
+
         def kept():
             return self.scalers_["kinematics"], self.nets_["kinematics"], self.histories_["kinematics"]
 
         fits = {choices[0]: kept()}
-        for positions in choices[1:]:
-            self.positions_ = positions
+        for value in choices[1:]:
+            setattr(self, attr, value)
             self._fit_modality("kinematics", train, valid, K)
-            fits[positions] = kept()
-        self.position_scores_ = {p: min(f[2].valid_loss) for p, f in fits.items()}
-        self.positions_ = min(choices, key=self.position_scores_.get)  # ties keep the earlier candidate
-        self.scalers_["kinematics"], self.nets_["kinematics"], self.histories_["kinematics"] = fits[self.positions_]
+            fits[value] = kept()
+        setattr(self, scores, {v: min(f[2].valid_loss) for v, f in fits.items()})
+        best = min(choices, key=getattr(self, scores).get)  # ties keep the earlier candidate
+        setattr(self, attr, best)
+        self.scalers_["kinematics"], self.nets_["kinematics"], self.histories_["kinematics"] = fits[best]
 
     def _sequences(self, trials, modality):
         xs = [torch.as_tensor(self._inputs(t, modality), dtype=torch.float32) for t in trials]
@@ -477,7 +499,7 @@ class FusionKVE(TorchPredictor, StateEstimator):
         def adopt(inner):
             inner.weights_ = self.weights_
 
-        # the inner fits read the position inputs chosen here instead of choosing again
+        # the inner fits read the inputs chosen here instead of choosing again
         fixed = copy.copy(self)
-        fixed.positions = self._positions
+        fixed.positions, fixed.angles = self._positions, self._angles
         return crossfit_beliefs(fixed, train, valid, n_splits, adopt)

@@ -212,7 +212,7 @@ class OnlineEstimator:
         for m in est.modalities_:
             if m == "kinematics":
                 x = expand_angles(np.asarray(kinematics, np.float64)[None], est.layout_.kinematic_names,
-                                  est.angles)[0]
+                                  est._angles)[0]
                 if est._positions is not False:
                     pos = np.asarray(targets, np.float64)
                     if est._positions == "relative":

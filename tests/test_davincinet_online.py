@@ -149,6 +149,34 @@ def test_estimator_position_inputs_are_chosen_on_the_validation_user(data, cache
             FusionKVE(positions=bad, **kw).fit(train, valid)
 
 
+def test_estimator_angle_inputs_are_chosen_after_the_positions(data, cache, tmp_path):
+    train, valid, test = data
+    kw = dict(modalities=("kinematics",), epochs=3, hidden=8, levels=2, cache_dir=cache, memory=None)
+    both = FusionKVE(positions=("relative", True), angles=("sincos", "drop"), **kw).fit(train, valid)
+    pos = FusionKVE(positions=("relative", True), **kw).fit(train, valid)  # the first step alone
+    assert both.positions_ == pos.positions_ and both.position_scores_ == pos.position_scores_
+    singles = {a: FusionKVE(positions=pos.positions_, angles=a, **kw).fit(train, valid) for a in ("sincos", "drop")}
+    for a, single in singles.items():  # then each angle candidate with the chosen positions
+        assert both.angle_scores_[a] == min(single.histories_["kinematics"].valid_loss)
+    kept = min(("sincos", "drop"), key=both.angle_scores_.get)
+    assert both.angles_ == kept and both.angles == ("sincos", "drop")
+    trial = test[0]
+    np.testing.assert_allclose(both.filter_trial(trial), singles[kept].filter_trial(trial), atol=1e-12)
+    online = OnlineEstimator(both)
+    stream = np.stack([online.step(trial.kinematics[t], trial.targets[t]) for t in range(len(trial))])
+    np.testing.assert_allclose(stream, both.filter_trial(trial), atol=1e-9)
+    back = load_checkpoint(save_checkpoint(both, tmp_path / "est.pt"))
+    assert back.angles_ == kept and back.angle_scores_ == both.angle_scores_
+    np.testing.assert_array_equal(back.filter_trial(trial), both.filter_trial(trial))
+    fixed = FusionKVE(positions=pos.positions_, angles=kept, **kw).fit(train, valid)
+    fixed.weights_ = both.weights_
+    for a, b in zip(both.crossfit_beliefs(train, valid, 2), fixed.crossfit_beliefs(train, valid, 2)):
+        np.testing.assert_allclose(a, b, atol=1e-12)
+    assert FusionKVE(angles=("drop", "sincos"), **kw).fit(train).angles_ == "drop"  # no validation user
+    with pytest.raises(ValueError, match="angles"):
+        FusionKVE(angles=("degrees",), **kw).fit(train, valid)
+
+
 def _stream_vs_batch(pred, trial, atol):
     online = OnlinePredictor(pred)
     ticks = online.run(trial)

@@ -35,9 +35,11 @@ RECIPE = dict(base="kf-singer", select_s=1.0, shrink="per-step", trajectory_norm
 PAPER_VISION = dict(backbone="efficientnet-lite0")  # frozen ImageNet features (the paper: VGG-16's)
 QUICK_ESTIMATOR = dict(hidden=16, levels=4, epochs=6, lr=1e-2, patience=2, batch_size=8)
 PAPER_ESTIMATOR = dict(hidden=32, levels=5, dropout=0.3, epochs=60, lr=3e-3, patience=10, batch_size=4,
-                       positions=("relative", True))
+                       positions=("relative", True), angles=("sincos", "drop"))
 """The paper preset's Fusion-KVE: the kinematics modality reads the tool-tip positions relative to the
-trial's first row or as recorded, whichever the validation user prefers (docs/davincinet.md)."""
+trial's first row or as recorded, then the Euler angles as sine and cosine or not at all, whichever the
+validation user prefers (docs/davincinet.md). Inside a daVinciNet the estimator reads the angles the
+daVinciNet reads (its own choice)."""
 
 
 def _presets(variant: str, modalities=None, vision: bool = True, recipe: bool = False) -> dict:
@@ -85,7 +87,7 @@ register(MethodSpec(
     presets={"quick": dict(QUICK_ESTIMATOR), "paper": {**PAPER_ESTIMATOR, **PAPER_VISION}}))
 register(MethodSpec(
     "fusion-k", FusionKVE,
-    "Fusion-K: Fusion-KVE on kinematics alone, as davincinet-kin's estimator (here with sin/cos Euler angles)",
+    "Fusion-K: Fusion-KVE on kinematics alone, davincinet-kin's estimator (its inputs chosen on the validation user)",
     presets={name: {"modalities": ("kinematics",), **est}
              for name, est in (("quick", QUICK_ESTIMATOR), ("paper", PAPER_ESTIMATOR))}))
 register(MethodSpec(
