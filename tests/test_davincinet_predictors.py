@@ -58,8 +58,8 @@ def test_variant_tasks(variant):
 
 
 @parametrize_with_checks({"fusion-kve": FusionKVE(cache_dir=CACHE, **TINY_EST),
-                          "fusion-k-positions": FusionKVE(modalities=("kinematics",), positions=("relative", True),
-                                                          cache_dir=CACHE, **TINY_EST)}, horizon=5, t_obs=10)
+                          "fusion-k-inputs": FusionKVE(modalities=("kinematics",), positions=("relative", True),
+                                                       angles=("sincos", "drop"), cache_dir=CACHE, **TINY_EST)}, horizon=5, t_obs=10)
 def test_fusion_kve_conforms(check, check_data):
     check(check_data)
 
