@@ -117,6 +117,16 @@ def test_estimator_checkpoint_and_layout_errors(data, cache, tmp_path):
         load_checkpoint(tmp_path / "missing.pt")
 
 
+def _streams_and_keeps_its_choice(est, trial, tmp_path, *fitted):
+    """Streamed row by row with the chosen inputs it equals the batch beliefs; a checkpoint keeps the choice."""
+    online = OnlineEstimator(est)
+    stream = np.stack([online.step(trial.kinematics[t], trial.targets[t]) for t in range(len(trial))])
+    np.testing.assert_allclose(stream, est.filter_trial(trial), atol=1e-9)
+    back = load_checkpoint(save_checkpoint(est, tmp_path / "est.pt"))
+    assert all(getattr(back, a) == getattr(est, a) for a in fitted)
+    np.testing.assert_array_equal(back.filter_trial(trial), est.filter_trial(trial))
+
+
 def test_estimator_position_inputs_are_chosen_on_the_validation_user(data, cache, tmp_path):
     train, valid, test = data
     kw = dict(modalities=("kinematics",), epochs=3, hidden=8, levels=2, cache_dir=cache, memory=None)
@@ -129,13 +139,7 @@ def test_estimator_position_inputs_are_chosen_on_the_validation_user(data, cache
     assert both.positions_ == kept and both.positions == ("relative", True)
     trial = test[0]
     np.testing.assert_allclose(both.filter_trial(trial), singles[kept].filter_trial(trial), atol=1e-12)
-    # streamed row by row with the chosen inputs; a checkpoint keeps the choice
-    online = OnlineEstimator(both)
-    stream = np.stack([online.step(trial.kinematics[t], trial.targets[t]) for t in range(len(trial))])
-    np.testing.assert_allclose(stream, both.filter_trial(trial), atol=1e-9)
-    back = load_checkpoint(save_checkpoint(both, tmp_path / "est.pt"))
-    assert back.positions_ == kept and back.position_scores_ == both.position_scores_
-    np.testing.assert_array_equal(back.filter_trial(trial), both.filter_trial(trial))
+    _streams_and_keeps_its_choice(both, trial, tmp_path, "positions_", "position_scores_")
     # the cross-fitted estimators read the chosen inputs (they do not choose again)
     fixed = FusionKVE(positions=kept, **kw).fit(train, valid)
     fixed.weights_ = both.weights_
@@ -162,12 +166,7 @@ def test_estimator_angle_inputs_are_chosen_after_the_positions(data, cache, tmp_
     assert both.angles_ == kept and both.angles == ("sincos", "drop")
     trial = test[0]
     np.testing.assert_allclose(both.filter_trial(trial), singles[kept].filter_trial(trial), atol=1e-12)
-    online = OnlineEstimator(both)
-    stream = np.stack([online.step(trial.kinematics[t], trial.targets[t]) for t in range(len(trial))])
-    np.testing.assert_allclose(stream, both.filter_trial(trial), atol=1e-9)
-    back = load_checkpoint(save_checkpoint(both, tmp_path / "est.pt"))
-    assert back.angles_ == kept and back.angle_scores_ == both.angle_scores_
-    np.testing.assert_array_equal(back.filter_trial(trial), both.filter_trial(trial))
+    _streams_and_keeps_its_choice(both, trial, tmp_path, "angles_", "angle_scores_", "positions_")
     fixed = FusionKVE(positions=pos.positions_, angles=kept, **kw).fit(train, valid)
     fixed.weights_ = both.weights_
     for a, b in zip(both.crossfit_beliefs(train, valid, 2), fixed.crossfit_beliefs(train, valid, 2)):
