@@ -403,8 +403,8 @@ def validation_choices(pred) -> dict:
     """
     out = {}
     for prefix, obj in (("", pred), ("estimator.", getattr(pred, "estimator_", None))):
-        for attr in CHOICES:
-            if obj is not None and hasattr(obj, attr) and isinstance(getattr(obj, attr[:-1], None), tuple):
+        for attr in CHOICES if obj is not None else ():
+            if hasattr(obj, attr) and isinstance(getattr(obj, attr[:-1], None), tuple):
                 out[prefix + attr[:-1]] = getattr(obj, attr)
     return out
 

@@ -13,7 +13,6 @@ import argparse
 import time
 
 
-
 def _per_call(fn, repeat: int) -> float:
     fn()  # warm-up: first calls allocate and pick kernels
     t0 = time.perf_counter()

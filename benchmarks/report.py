@@ -1583,7 +1583,7 @@ def write_report(out, seed: int | None = None, quoted: bool = True) -> list[Path
     figures = write_figures(out, cells, manifest, methods, quoted=from_paper)
     written += figures
     summary = summary_markdown(manifest, t2, t3, figures, out, t2b=t2b, cells=cells)
-    atomic_write_text(out / "summary.md", summary.rstrip("\n") + _submission_section(out, manifest))
+    atomic_write_text(out / "summary.md", summary.rstrip("\n") + "\n" + _submission_section(out, manifest))
     written.append(out / "summary.md")
     return written
 
@@ -1591,9 +1591,10 @@ def write_report(out, seed: int | None = None, quoted: bool = True) -> list[Path
 def _submission_section(out: Path, manifest: dict) -> str:
     """The submission's section of a ``dvbench score`` folder (leakage.md after its title), else ''.
 
-    Read back from the folder so that ``dvbench report`` on it keeps the section.
+    Read back from the folder so that ``dvbench report`` on it keeps the section; it
+    opens with the blank line that parts it from the summary.
     """
     path = out / "leakage.md"
     if "submission" not in manifest or not path.is_file():
-        return "\n"
-    return "\n\n" + path.read_text().split("\n\n", 1)[-1].rstrip("\n") + "\n"
+        return ""
+    return "\n" + path.read_text().split("\n\n", 1)[-1].rstrip("\n") + "\n"

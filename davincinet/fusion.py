@@ -361,7 +361,7 @@ class FusionKVE(TorchPredictor, StateEstimator):
             self.weights_ = np.full(len(mods), 1.0 / len(mods))
 
     def _fit_modality(self, m: str, train: TrialSet, valid: TrialSet | None, K: int) -> None:
-        """Fit modality ``m``'s scaler (not for events) and net, with the current ``positions_``."""
+        """Fit modality ``m``'s scaler (not for events) and net, with the current ``positions_`` and ``angles_``."""
         if m != "events":
             self.scalers_[m] = Standardizer.fit(np.concatenate([self._raw_inputs(t, m) for t in train]))
         seed_torch(split_seed(self.random_state, "net", m))
@@ -388,9 +388,10 @@ class FusionKVE(TorchPredictor, StateEstimator):
             setattr(self, attr, value)
             self._fit_modality("kinematics", train, valid, K)
             fits[value] = kept()
-        setattr(self, scores, {v: min(f[2].valid_loss) for v, f in fits.items()})
-        best = min(choices, key=getattr(self, scores).get)  # ties keep the earlier candidate
+        scored = {v: min(f[2].valid_loss) for v, f in fits.items()}
+        best = min(choices, key=scored.get)  # ties keep the earlier candidate
         setattr(self, attr, best)
+        setattr(self, scores, scored)
         self.scalers_["kinematics"], self.nets_["kinematics"], self.histories_["kinematics"] = fits[best]
 
     def _sequences(self, trials, modality):

@@ -42,16 +42,20 @@ validation user prefers (docs/davincinet.md). Inside a daVinciNet the estimator 
 daVinciNet reads (its own choice)."""
 
 
+ESTIMATORS = {"quick": QUICK_ESTIMATOR, "paper": PAPER_ESTIMATOR}
+"""Each preset's Fusion-KVE settings."""
+
+
 def _presets(variant: str, modalities=None, vision: bool = True, recipe: bool = False) -> dict:
     out = {}
-    for name, base, est in (("quick", QUICK, QUICK_ESTIMATOR), ("paper", PAPER, PAPER_ESTIMATOR)):
+    for name, base in (("quick", QUICK), ("paper", PAPER)):
         params = {"variant": variant, **base}
         if vision and name == "paper":
             params.update(PAPER_VISION)
         if recipe and name == "paper":
             params.update(RECIPE)
         if modalities is not None:
-            params["estimator"] = FusionKVE(modalities=modalities, **est)
+            params["estimator"] = FusionKVE(modalities=modalities, **ESTIMATORS[name])
         out[name] = params
     return out
 
@@ -88,11 +92,9 @@ register(MethodSpec(
 register(MethodSpec(
     "fusion-k", FusionKVE,
     "Fusion-K: Fusion-KVE on kinematics alone, davincinet-kin's estimator (its inputs chosen on the validation user)",
-    presets={name: {"modalities": ("kinematics",), **est}
-             for name, est in (("quick", QUICK_ESTIMATOR), ("paper", PAPER_ESTIMATOR))}))
+    presets={name: {"modalities": ("kinematics",), **est} for name, est in ESTIMATORS.items()}))
 register(MethodSpec(
     "semi-markov-fusion-k", SemiMarkovPredictor,
     "explicit-duration semi-Markov chain from the state and time-in-state Fusion-K decodes causally",
     seeded=True,
-    presets={name: {"estimator": FusionKVE(modalities=("kinematics",), **est)}
-             for name, est in (("quick", QUICK_ESTIMATOR), ("paper", PAPER_ESTIMATOR))}))
+    presets={name: {"estimator": FusionKVE(modalities=("kinematics",), **est)} for name, est in ESTIMATORS.items()}))
