@@ -356,6 +356,27 @@ def _find_task_dir(root: Path, task: str | None):
     return task_dir, task
 
 
+def task_folders(root) -> tuple:
+    """The JIGSAWS task folders directly inside ``root`` (the release's ``JIGSAWS/`` folder).
+
+    A task folder is one with ``kinematics/AllGestures``; ``root`` that is a task
+    folder itself holds none.
+
+    Parameters
+    ----------
+    root : str or Path
+
+    Returns
+    -------
+    tuple of str
+        Folder names, sorted (``("Knot_Tying", "Needle_Passing", "Suturing")``).
+    """
+    root = Path(os.path.expanduser(os.fspath(root)))
+    if not root.is_dir() or (root / "kinematics").is_dir():
+        return ()
+    return tuple(sorted(p.name for p in root.iterdir() if (p / "kinematics" / "AllGestures").is_dir()))
+
+
 def _norm(s: str) -> str:
     return s.replace("_", "").replace(" ", "").lower()
 
@@ -483,7 +504,9 @@ def load_jigsaws(root, task: str | None = None, rate_hz: float | None = 10.0, *,
             trial = trial.resample(rate_hz)
         trials.append(trial)
     if not trials:
-        raise DataFormatError("no trial could be loaded" + (f" for users {sorted(wanted)}" if wanted else ""),
+        skips = [q for q in quirks if q.endswith("skipped")] or quirks
+        why = f" ({skips[0]})" if skips else ""
+        raise DataFormatError("no trial could be loaded" + (f" for users {sorted(wanted)}" if wanted else "") + why,
                               path=task_dir)
     return TrialSet(trials, name=name or f"jigsaws-{task.lower()}", state_names=gestures, quirks=quirks)
 

@@ -58,7 +58,9 @@ def leave_one_user_out(trials: TrialSet, *, users: Sequence[str] | None = None,
         Only the folds that hold out these users (all users by default).
     validation : bool, default False
         Also hold out one training user per fold as ``valid``, drawn with a
-        generator seeded by ``(seed, fold index)`` so every run draws the same.
+        generator seeded by ``(seed, fold index)`` so every run draws the same,
+        among the training users with a labeled frame (all of them when none has
+        one), so that state models can select on it too.
     seed : int, default 0
 
     Yields
@@ -82,6 +84,7 @@ def leave_one_user_out(trials: TrialSet, *, users: Sequence[str] | None = None,
     missing = sorted(set(chosen) - set(all_users))
     if missing:
         raise KeyError(f"{trials.name}: no user(s) {missing}; users are {list(all_users)}")
+    labeled = {t.user for t in trials if (t.states >= 0).any()}
     for i, user in enumerate(all_users):
         if user not in chosen:
             continue
@@ -89,7 +92,8 @@ def leave_one_user_out(trials: TrialSet, *, users: Sequence[str] | None = None,
         valid = None
         if validation:
             rng = np.random.default_rng([int(seed), i])
-            vu = rest[int(rng.integers(len(rest)))]
+            pool = [u for u in rest if u in labeled] or rest
+            vu = pool[int(rng.integers(len(pool)))]
             valid = trials.select(users=vu)
             rest = [u for u in rest if u != vu]
         yield Fold(user, trials.select(users=rest), trials.select(users=user), valid, i)

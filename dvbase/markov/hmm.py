@@ -193,9 +193,10 @@ class HMMFilter(StateEstimator):
         """Fit on all training users (``train`` and ``valid`` together).
 
         With ``emission_weight="auto"`` every candidate weight is first scored by
-        the filter of a model fit on ``train`` alone, run over ``valid``; the model
-        kept is then fit on both (both are training users; the held-out user is
-        never seen).
+        the filter of a model fit on ``train`` alone, run over ``valid`` (over a
+        user drawn from ``train`` when ``valid`` is None or has no labeled frame);
+        the model kept is then fit on both (both are training users; the held-out
+        user is never seen).
 
         Parameters
         ----------
@@ -214,7 +215,9 @@ class HMMFilter(StateEstimator):
             check_vocabulary(train.state_names, valid.state_names, "validation trials")
             everything = train.union(valid)
         if self.emission_weight == "auto":
-            sel_train, sel_valid = (train, valid) if valid is not None else _held_out_user(train, self.random_state)
+            # a validation user with no labeled frame cannot score a weight: one of train instead
+            labeled = valid is not None and any((t.states != UNLABELED).any() for t in valid)
+            sel_train, sel_valid = (train, valid) if labeled else _held_out_user(train, self.random_state)
             sel = self._fit_params(sel_train)
             self.validation_scores_ = self._validation_scores(sel, sel_valid, self.weight_grid)
             sign = -1.0 if self.select_by == "accuracy" else 1.0
