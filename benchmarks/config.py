@@ -20,12 +20,15 @@ at its top level, plus the tables ``[synthetic]`` (``make_synthetic`` arguments)
 from __future__ import annotations
 
 import math
+import os
 import re
 from collections import Counter
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 from . import registry
+from .errors import ConfigError
+from .pooling import check_train_tasks
 
 try:
     import tomllib
@@ -34,10 +37,6 @@ except ModuleNotFoundError:  # Python 3.10
 
 PRESET_DIR = Path(__file__).resolve().parent / "presets"
 EXECUTORS = ("local", "dask://HOST:PORT")
-
-
-class ConfigError(ValueError):
-    """A bad run option; the message names it and says what is allowed."""
 
 
 @dataclass
@@ -72,7 +71,9 @@ class RunConfig:
         ± std over seeds. ``seed`` still draws the validation users and seeds the
         bootstrap. None (the default): one run per method.
     jobs : int
-        Parallel jobs on this machine (joblib) when ``executor == "local"``.
+        Parallel jobs on this machine (joblib) when ``executor == "local"``; by
+        default as many as the cores this process may use (:func:`default_jobs`).
+        The results do not depend on it.
     executor : str
         ``local`` or ``dask://HOST:PORT`` (a Dask distributed scheduler).
     device : str
@@ -95,6 +96,11 @@ class RunConfig:
         Quote the daVinciNet paper's rows in the report when the run's protocol is
         the paper's (:func:`benchmarks.paper.protocol_mismatch`); ``--no-quoted``
         sets it to False.
+    train_tasks : str or list of str
+        Which tasks' trials every method trains on in a run of several tasks:
+        ``same`` (the default), ``all``, ``choose`` or task names
+        (:mod:`benchmarks.pooling`); ``[method_params.NAME] train_tasks`` and a
+        method named ``NAME@all`` override it for one method.
     """
 
     dataset: str = "synthetic"
@@ -107,7 +113,7 @@ class RunConfig:
     validation: bool = True
     seed: int = 0
     seeds: list | None = None
-    jobs: int = 1
+    jobs: int = field(default_factory=lambda: default_jobs())
     executor: str = "local"
     device: str = "cpu"
     synthetic: dict = field(default_factory=dict)
@@ -117,10 +123,19 @@ class RunConfig:
     resume: bool = False
     report: bool = True
     quoted: bool = True
+    train_tasks: object = "same"
 
     def to_dict(self) -> dict:
         """Every field, as written to ``manifest.json``."""
         return asdict(self)
+
+
+def default_jobs() -> int:
+    """The cores this process may run on (its CPU affinity where the OS tells it), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # macOS and Windows have no sched_getaffinity
+        return max(1, os.cpu_count() or 1)
 
 
 FIELDS = tuple(f.name for f in fields(RunConfig))
@@ -385,6 +400,13 @@ def _normalise(values: dict, source: str) -> dict:
     for key in ("validation", "resume", "report", "quoted"):
         if key in out and not isinstance(out[key], bool):
             raise ConfigError(f"{source}: {key} must be true or false, got {out[key]!r}")
+    if "train_tasks" in out:
+        try:
+            value = check_train_tasks(out["train_tasks"], "--train-tasks" if source == "command line" else
+                                      "train_tasks")
+        except ConfigError as e:
+            raise ConfigError(str(e) if source == "command line" else f"{source}: {e}") from None
+        out["train_tasks"] = value if isinstance(value, str) else list(value)
     for key in ("synthetic", "method_params"):
         if key in out and not isinstance(out[key], dict):
             raise ConfigError(f"{source}: [{key}] must be a table, got {out[key]!r}")

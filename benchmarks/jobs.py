@@ -24,11 +24,14 @@ from typing import Callable
 import numpy as np
 
 from dvbase.data import make_windows
+from dvbase.data.tasks import with_vocabulary
 from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 from dvbase.metrics import (SEQUENCE_METRICS, classification_scores, reliability_bins, sequence_scores, state_scores,
                             trajectory_scores)
 
 from .cache import ModelCache
+from .pooling import (choose_on_validation, mask_to_task, training_data, validation_scores,
+                      validation_windows)
 
 SAMPLE_STEP_S = 1.0
 """Lead time of the sampled state sequence (the paper's Fig. 6 is at 1 s)."""
@@ -59,6 +62,13 @@ class Job:
     seed : int or None
         The ``random_state`` of this job when its method runs once per seed
         (``--seeds``; written in the rows' ``seed`` column); None otherwise.
+    train_tasks : tuple of str
+        Other tasks whose training-user trials the fit adds (:mod:`benchmarks.pooling`);
+        empty: the target task only.
+    choices : tuple of (str, tuple of str, str)
+        ``(label, other tasks, cache key)`` of each training set to fit and choose
+        among on the validation user, per forecast kind (``train_tasks = "choose"``);
+        empty: no choice.
     """
 
     method: str
@@ -71,11 +81,22 @@ class Job:
     horizons: tuple
     code: str = ""
     seed: int | None = None
+    train_tasks: tuple = ()
+    choices: tuple = ()
 
     @property
     def name(self) -> str:
         """``method/fold`` (``method/fold/seedK`` for a seeded job), as the logs and the manifest name a job."""
         return job_name(self.method, self.fold, self.seed)
+
+    def fits(self) -> tuple:
+        """The fits the job makes: ``((label, other tasks, cache key), ...)``.
+
+        One fit, on the target task plus :attr:`train_tasks`, unless :attr:`choices`
+        lists candidates to choose among on the validation user
+        (:mod:`benchmarks.pooling`).
+        """
+        return self.choices or ((None, self.train_tasks, self.cache_key),)
 
 
 def job_name(method: str, fold: str, seed: int | None = None) -> str:
@@ -98,11 +119,15 @@ class FoldData:
     train : TrialSet
     valid : TrialSet or None
     test : TrialSet
+    others : dict of str to TrialSet, optional
+        Other tasks' trials of every user but the held-out and the validation one,
+        for jobs that train across tasks (None when none does).
     """
 
     train: object
     valid: object
     test: object
+    others: dict | None = None
 
 
 @dataclass
@@ -143,30 +168,33 @@ class JobResult:
         return self.error is None
 
 
-def fitted_predictor(job: Job, data: FoldData, cache: ModelCache):
-    """The job's predictor fitted on the fold's training users (or loaded from the cache).
+def fitted_predictor(job: Job, data: FoldData, cache: ModelCache, key: str | None = None):
+    """The job's predictor fitted on ``data.train`` (or loaded from the cache).
 
     Parameters
     ----------
     job : Job
     data : FoldData
     cache : ModelCache
+    key : str, optional
+        The cache key of this fit (default ``job.cache_key``).
 
     Returns
     -------
     predictor, str
         ``"hit"``, ``"miss"`` or ``"off"`` (no cache).
     """
+    key = job.cache_key if key is None else key
     # a fresh copy of every parameter, so that jobs never share an estimator object
     # (as they do not when a worker unpickles its job)
     pred = job.factory(**copy.deepcopy(job.params))
-    cached = cache.load(job.cache_key, pred)
+    cached = cache.load(key, pred)
     if cached is not None:
         return cached, "hit"
     pred.fit(data.train, data.valid)
     if cache.root is None:
         return pred, "off"
-    cache.save(job.cache_key, pred)
+    cache.save(key, pred)
     return pred, "miss"
 
 
@@ -429,18 +457,47 @@ def run_job(job: Job, data: FoldData, cache_dir=None) -> JobResult:
     info = {"host": socket.gethostname(), "pid": os.getpid(), "code": job.code}
     try:
         cache = ModelCache(cache_dir)
-        pred, info["cache"] = fitted_predictor(job, data, cache)
+        fits, hits = {}, []
+        for label, others, key in job.fits():
+            train, valid = training_data(data.train, data.valid, [data.others[t] for t in others])
+            pred, hit = fitted_predictor(job, FoldData(train, valid, data.test), cache, key)
+            fits[label] = (pred, train.state_names)
+            hits.append(hit)
+        info["cache"] = hits[0] if len(set(hits)) == 1 else "miss"
         t1 = time.perf_counter()
+        horizon = max(job.horizons)
+        windows = make_windows(data.test, t_obs=job.t_obs, horizon=horizon)
+        if len(windows) == 0:
+            raise ValueError(f"user {job.fold} has no window of {job.t_obs} + {horizon} rows")
+
+        def forecast(label, trials, w):
+            # in the fit's vocabulary (the union of the pooled tasks'), then cut to the target task's
+            fitted, vocab = fits[label]
+            if vocab == trials.state_names:
+                return forecast_all(fitted, w, horizon)
+            w = make_windows(with_vocabulary(trials, vocab), t_obs=job.t_obs, horizon=horizon)
+            return mask_to_task(forecast_all(fitted, w, horizon), trials.n_states, trials.state_names)
+
+        kinds = [k for k in (TRAJECTORY, STATE, ESTIMATE) if k in next(iter(fits.values()))[0].tasks]
+        chosen = {k: next(iter(fits)) for k in kinds}
+        if len(fits) > 1:  # train_tasks = "choose": per forecast kind, the better fit on the validation user
+            vw = validation_windows(data.valid, job.t_obs, horizon)
+            scores = {lb: validation_scores(forecast(lb, data.valid, vw), vw) for lb in fits} if vw else {}
+            chosen = choose_on_validation(scores, kinds) if scores else chosen
+            info["train_tasks_scores"] = scores
+        pred = fits[chosen[kinds[0]]][0] if kinds else next(iter(fits.values()))[0]
         training = training_curves(pred)
         if training:
             info["training"] = training
-        chosen = validation_choices(pred)
-        if chosen:
-            info["chosen"] = chosen
-        windows = make_windows(data.test, t_obs=job.t_obs, horizon=max(job.horizons))
-        if len(windows) == 0:
-            raise ValueError(f"user {job.fold} has no window of {job.t_obs} + {max(job.horizons)} rows")
-        forecasts = forecast_all(pred, windows, max(job.horizons))
+        choices = validation_choices(pred)
+        if len(fits) > 1:
+            choices.update({f"train_tasks.{k}": lb for k, lb in chosen.items()})
+        if choices:
+            info["chosen"] = choices
+        forecasts = {}
+        for lb in dict.fromkeys(chosen.values()) if kinds else ():
+            fc = forecast(lb, data.test, windows)
+            forecasts.update({k: fc[k] for k in kinds if chosen[k] == lb})
         t2 = time.perf_counter()
         rows = score_forecasts(windows, forecasts, job.horizons, job.dataset, job.method, job.fold)
         if job.seed is not None:

@@ -19,8 +19,11 @@ from __future__ import annotations
 import importlib
 import re
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
+
+from .errors import ConfigError
+from .pooling import check_train_tasks, label
 
 PRESETS = ("quick", "paper")
 
@@ -56,6 +59,10 @@ class MethodSpec:
     inner : str or None
         For a wrapper (``conformal(NAME)``), the wrapped method's name: the factory
         then takes the wrapped predictor as ``estimator``.
+    train_tasks : str or tuple or None
+        The tasks it trains on, set by its name (``gru-kf@all``; see
+        :mod:`benchmarks.pooling`); None: the run's (``--train-tasks``) or its
+        ``method_params``.
     """
 
     name: str
@@ -65,6 +72,7 @@ class MethodSpec:
     presets: dict = field(default_factory=dict)
     seeded: bool | None = None
     inner: str | None = None
+    train_tasks: object = None
 
     @property
     def per_seed(self) -> bool:
@@ -185,6 +193,9 @@ def get(name: str) -> MethodSpec:
         return _REGISTRY[name]
     if name in _WRAPPED:
         return _WRAPPED[name]
+    pooled = re.fullmatch(r"\s*(.+?)@([\w.+,-]+)\s*", name)
+    if pooled is not None:
+        return _trained_on(name, pooled.group(1), pooled.group(2))
     m = re.fullmatch(r"\s*([a-z]+)\((.+)\)\s*", name)
     if m is None or m.group(1) not in WRAPPERS:
         raise KeyError(f"unknown method {name!r}; allowed: {', '.join(_REGISTRY)}, "
@@ -195,7 +206,25 @@ def get(name: str) -> MethodSpec:
         raise KeyError(f"{name}: {inner.name!r} makes no {task} forecasts (it does {', '.join(inner.tasks)})")
     spec = MethodSpec(f"{m.group(1)}({inner.name})", getattr(importlib.import_module(module), cls),
                       f"{what}, of {inner.name}: {inner.description}", needs=inner.needs,
-                      presets={p: dict(params) for p in PRESETS}, inner=inner.name)
+                      presets={p: dict(params) for p in PRESETS}, inner=inner.name,
+                      train_tasks=inner.train_tasks)
+    _WRAPPED[name] = _WRAPPED[spec.name] = spec
+    return spec
+
+
+def _trained_on(name: str, inner_name: str, tasks: str) -> MethodSpec:
+    """``NAME@TASKS``: method NAME trained on the training users' trials of TASKS."""
+    inner = get(inner_name.strip())
+    if inner.train_tasks is not None:
+        raise KeyError(f"{name}: {inner.name!r} already names its training tasks")
+    try:
+        value = check_train_tasks(tasks, f"the training tasks of {name!r}")
+    except ConfigError as e:
+        raise KeyError(str(e)) from None
+    what = {"all": "every task of the dataset", "same": "its own task",
+            "choose": "its own task or every task, chosen on the validation user"}.get(value, label(value))
+    spec = replace(inner, name=f"{inner.name}@{label(value)}", train_tasks=value,
+                   description=f"{inner.description}; trained on {what}")
     _WRAPPED[name] = _WRAPPED[spec.name] = spec
     return spec
 

@@ -44,12 +44,13 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from dvbase.data import DataFormatError, TrialSet, leave_one_user_out
+from dvbase.forecast import ESTIMATE, STATE
 
 from . import registry
 from .cache import IGNORED_PARAMS, ModelCache, cache_key, canonical, code_fingerprint
@@ -57,6 +58,8 @@ from .config import ConfigError, RunConfig, resolve_config  # noqa: F401  (re-ex
 from .datasets import DatasetSpecError, load_dataset
 from .executors import make_executor
 from .jobs import FoldData, Job, JobResult
+from .pooling import SAME, candidates, check_pooling, check_train_tasks
+from .pooling import label as pooling_label
 from .report import write_report
 from .results import (atomic_write_bytes, atomic_write_text, clean_partial, collect_rows, job_paths,
                       metrics_csv_text, sort_key)
@@ -128,6 +131,14 @@ class RunPlan:
         What a resumed run must agree on.
     progress : bool
         The job report on stderr (:class:`JobProgress`).
+    fold_others : dict or None
+        Per held-out user, the other tasks' trials its pooled jobs may train on
+        (:class:`~benchmarks.jobs.FoldData` ``others``); None when no job pools.
+    skipped : list of str
+        Methods left out because the dataset has no labeled frame (they only
+        forecast or recognise states).
+    task : str or None
+        The task's name in a run of several tasks (the progress lines show it).
     """
 
     config: RunConfig
@@ -140,6 +151,9 @@ class RunPlan:
     method_info: dict
     resume_key: dict
     progress: bool = True
+    fold_others: dict | None = None
+    skipped: list = field(default_factory=list)
+    task: str | None = None
 
 
 def resolve_methods(config: RunConfig, trials) -> list[str]:
@@ -195,6 +209,7 @@ def _suite_params(spec, config: RunConfig, parallel: bool, progress: bool, seed:
     """
     params = spec.params(config.preset)
     overrides = dict(config.method_params.get(spec.name, {}))
+    overrides.pop("train_tasks", None)  # the harness's choice of training data, not a hyperparameter
     if spec.inner is not None and "estimator" not in overrides:
         # a wrapper (conformal(NAME)): the wrapped method with its own run settings
         inner = registry.get(spec.inner)
@@ -214,6 +229,49 @@ def _suite_params(spec, config: RunConfig, parallel: bool, progress: bool, seed:
     windows = {"t_obs": config.t_obs, "horizon": max(config.horizons)}
     out = {**{k: v for k, v in windows.items() if k in have}, **params,
            **{k: v for k, v in run.items() if k in have}, **overrides}
+    return out
+
+
+def method_train_tasks(spec, config: RunConfig):
+    """The tasks a method trains on: its name's (``NAME@all``), its ``method_params``', else the run's.
+
+    Parameters
+    ----------
+    spec : MethodSpec
+    config : RunConfig
+
+    Returns
+    -------
+    str or tuple of str
+        A :func:`benchmarks.pooling.check_train_tasks` value.
+    """
+    if spec.train_tasks is not None:
+        return spec.train_tasks
+    given = config.method_params.get(spec.name, {}).get("train_tasks")
+    if given is not None:
+        return check_train_tasks(given, f"[method_params.{spec.name}] train_tasks")
+    return check_train_tasks(config.train_tasks)
+
+
+def unlabeled_skips(methods: list, trials: TrialSet) -> list:
+    """The methods that only forecast or recognise states, when ``trials`` has no labeled frame."""
+    if any((t.states >= 0).any() for t in trials):
+        return []
+    return [m for m in methods if set(registry.get(m).tasks) <= {STATE, ESTIMATE}]
+
+
+def fold_other_tasks(fold, others: dict) -> dict:
+    """The other tasks' trials a pooled fit of ``fold`` may train on: all but its held-out and validation users.
+
+    Parameters
+    ----------
+    fold : Fold
+    others : dict of str to TrialSet
+    """
+    out = {}
+    for task, ts in others.items():
+        leave = [u for u in (fold.test_user, fold.valid_user) if u is not None and u in ts.users()]
+        out[task] = ts.select(exclude=leave) if leave else ts
     return out
 
 
@@ -265,7 +323,7 @@ def louo_folds(config: RunConfig, trials: TrialSet, validation: bool) -> list:
 
 
 def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool = True,
-             verbose: bool = True) -> RunPlan:
+             verbose: bool = True, *, task: str | None = None, others: dict | None = None) -> RunPlan:
     """Check a run and decide its jobs; nothing is written.
 
     Parameters
@@ -281,6 +339,11 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
         jobs run in this process. ``dvbench run`` sets it with ``-v`` or when stderr is
         a terminal. It reaches the predictors' ``progress`` / ``verbose``, which no
         cache key holds.
+    task : str, optional
+        The name of this task, in a run of several tasks.
+    others : dict of str to TrialSet, optional
+        The other tasks of that run, which a method with ``train_tasks`` other than
+        ``same`` trains on (:mod:`benchmarks.pooling`); None for a dataset of one task.
 
     Raises
     ------
@@ -294,9 +357,14 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
     if trials is None:
         trials = _load(config)
     methods = resolve_methods(config, trials)
+    skipped = unlabeled_skips(methods, trials)
+    methods = [m for m in methods if m not in skipped]
     if not methods:
-        raise ConfigError(f"no registered method can run on dataset {trials.name!r}")
+        raise ConfigError(f"no registered method can run on dataset {trials.name!r}"
+                          + (" (it has no labeled frame)" if skipped else ""))
     folds = louo_folds(config, trials, config.validation)
+    tasks = (task, *others) if others is not None else ()
+    fold_others = None
 
     parallel = config.executor != "local" or config.jobs > 1
     fp = trials.fingerprint()
@@ -323,16 +391,32 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
                                            if k not in IGNORED_PARAMS + shown})}
         if seeds[0] is not None:
             info[name]["seeds"] = seeds
+        train_tasks = method_train_tasks(spec, config)
+        if train_tasks != SAME and others is None:
+            raise ConfigError(f"method {name!r} trains on tasks {pooling_label(train_tasks)!r}, which needs a "
+                              "dataset of several tasks: --dataset jigsaws:PATH, PATH the folder of the task folders")
+        fits = candidates(train_tasks, task, tasks) if others is not None else [(SAME, ())]
+        check_pooling(name, spec.tasks, trials, {t: others[t] for _, ot in fits for t in ot})
+        if train_tasks != SAME:
+            info[name]["train_tasks"] = pooling_label(train_tasks)
+            if fold_others is None:
+                fold_others = {f.test_user: fold_other_tasks(f, others) for f in folds}
         for seed in seeds:
             for fold in folds:
                 # the seed is in the key through params["random_state"]: the same fit as an
                 # unseeded run whose --seed is this seed, so a shared cache serves both
-                key = cache_key({"dataset": fp, "method": name, "factory": factory_name,
-                                 "params": keyed_of[seed], "train": [t.trial_id for t in fold.train],
-                                 "valid": [t.trial_id for t in fold.valid] if fold.valid is not None else None,
-                                 "code": code})
-                jobs.append(Job(name, fold.test_user, spec.factory, params_of[seed], key, trials.name,
-                                config.t_obs, tuple(config.horizons), code, seed))
+                base = {"dataset": fp, "method": name, "factory": factory_name,
+                        "params": keyed_of[seed], "train": [t.trial_id for t in fold.train],
+                        "valid": [t.trial_id for t in fold.valid] if fold.valid is not None else None,
+                        "code": code}
+                keyed = [(lb, ot, _pooled_key(base, fold_others, fold.test_user, ot)) for lb, ot in fits]
+                if len(keyed) == 1:
+                    jobs.append(Job(name, fold.test_user, spec.factory, params_of[seed], keyed[0][2], trials.name,
+                                    config.t_obs, tuple(config.horizons), code, seed, train_tasks=keyed[0][1]))
+                else:
+                    jobs.append(Job(name, fold.test_user, spec.factory, params_of[seed],
+                                    cache_key({"choices": [k for *_, k in keyed]}), trials.name, config.t_obs,
+                                    tuple(config.horizons), code, seed, choices=tuple(keyed)))
 
     resume_key = {"dataset_fingerprint": fp, "methods": methods, "folds": [f.test_user for f in folds],
                   "method_params": {m: info[m]["params"] for m in methods},
@@ -340,6 +424,11 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
                      if k not in _NOT_RESULTS + ("methods", "folds", "dataset", "method_params")}}
     if config.seeds is None:  # the resume key of a run without --seeds is what it was before them
         resume_key.pop("seeds", None)
+    if config.train_tasks == SAME:  # nor is that of a run that trains every method on its own task
+        resume_key.pop("train_tasks", None)
+    pooled = {m: info[m]["train_tasks"] for m in methods if "train_tasks" in info[m]}
+    if pooled:
+        resume_key["method_train_tasks"] = pooled
     resume_key = json.loads(json.dumps(canonical(resume_key)))
 
     out = Path(config.out) if config.out else _default_out(config.preset)
@@ -358,7 +447,20 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
                 raise ConfigError(f"{out} holds a different run (it differs in {', '.join(diff)}); "
                                   "resume with the same options, or choose another --out")
     cache_dir = Path(config.cache_dir) if config.cache_dir else out / "cache"
-    return RunPlan(config, trials, methods, folds, jobs, out, cache_dir, info, resume_key, progress)
+    return RunPlan(config, trials, methods, folds, jobs, out, cache_dir, info, resume_key, progress,
+                   fold_others, skipped, task)
+
+
+def _pooled_key(base: dict, fold_others: dict | None, user: str, other_tasks: tuple) -> str:
+    """The cache key of a fit on ``base``'s training trials plus those of ``other_tasks``.
+
+    Without other tasks it is the key of a run of one task, so such a run's cache serves it.
+    """
+    if not other_tasks:
+        return cache_key(base)
+    extra = [fold_others[user][t] for t in other_tasks]
+    return cache_key({**base, "train": base["train"] + [t.trial_id for ts in extra for t in ts],
+                      "train_tasks": list(other_tasks), "others": [ts.fingerprint() for ts in extra]})
 
 
 # --------------------------------------------------------------------------- progress
@@ -411,19 +513,22 @@ class JobProgress:
         Where to write; default ``sys.stderr`` as it is when the report starts.
     terminal : bool, optional
         A bar (True) or lines (False); default: whether ``stream`` is a terminal.
+    label : str, optional
+        Written before the count, ``[Suturing 12/64]`` (the task of a run of several).
     """
 
     def __init__(self, total: int, done: int = 0, enabled: bool = True, stream=None,
-                 terminal: bool | None = None):
+                 terminal: bool | None = None, label: str | None = None):
         self.stream = sys.stderr if stream is None else stream
         self.total, self.n, self.enabled = int(total), int(done), bool(enabled)
         self.terminal = _is_terminal(self.stream) if terminal is None else bool(terminal)
         self._t0, self._finished = time.perf_counter(), 0
         self.bar = None
+        self.label = f"{label} " if label else ""
         if self.enabled and self.terminal:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=self.total, initial=self.n, desc="jobs", unit="job", file=self.stream,
+            self.bar = tqdm(total=self.total, initial=self.n, desc=f"{self.label}jobs", unit="job", file=self.stream,
                             dynamic_ncols=True)
 
     def start(self, name: str) -> None:
@@ -467,7 +572,7 @@ class JobProgress:
         when = (f"ETA {format_duration(elapsed / max(self._finished, 1) * left)}" if left
                 else f"done in {format_duration(elapsed)}")
         took = f" {seconds:.1f} s" if seconds is not None else ""
-        text = f"[{self.n}/{self.total}] {name} {'ok' if ok else 'FAILED'}{took} ({when})"
+        text = f"[{self.label}{self.n}/{self.total}] {name} {'ok' if ok else 'FAILED'}{took} ({when})"
         last = [ln.strip() for ln in (error or "").splitlines() if ln.strip()]
         if not ok and last:
             why = last[-1]
@@ -563,7 +668,14 @@ def execute(plan: RunPlan) -> Path:
         atomic_write_text(out / "manifest.json",
                           json.dumps(_manifest(plan, "running", t0, failed, executor_name, source), indent=2,
                                      default=str) + "\n")
-        progress = JobProgress(len(plan.jobs), len(plan.jobs) - len(pending), enabled=plan.progress)
+        if plan.skipped:  # said once, here and in the log
+            msg = (f"{plan.trials.name} has no labeled frame: its state methods were skipped "
+                   f"({', '.join(plan.skipped)})")
+            log.warning(msg)
+            if plan.progress:
+                print(f"dvbench: {msg}", file=sys.stderr, flush=True)
+        progress = JobProgress(len(plan.jobs), len(plan.jobs) - len(pending), enabled=plan.progress,
+                               label=plan.task)
 
         def on_result(res: JobResult):
             paths = job_paths(out, res.method, res.fold, res.seed)
@@ -583,8 +695,11 @@ def execute(plan: RunPlan) -> Path:
             progress.finish(res.name, res.ok, res.info.get("total_s"), res.error)
 
         try:
-            executor.map(pending, {f.test_user: FoldData(f.train, f.valid, f.test) for f in plan.folds},
-                         str(plan.cache_dir), on_result, on_start=lambda job: progress.start(job.name))
+            others = plan.fold_others or {}
+            executor.map(pending, {f.test_user: FoldData(f.train, f.valid, f.test, others.get(f.test_user))
+                                   for f in plan.folds},
+                         # absolute: a reused joblib worker keeps the working folder it started in
+                         str(plan.cache_dir.resolve()), on_result, on_start=lambda job: progress.start(job.name))
         finally:
             progress.close()
             executor.close()

@@ -134,7 +134,7 @@ def test_plan_sets_windows_unless_the_preset_does(small_config, tmp_path, fakes)
                                             **cli}, small_config))
             return plan.jobs[0].params
 
-        assert params() == {"t_obs": 20, "horizon": 10, "random_state": 0, "progress": True}
+        assert params(jobs=1) == {"t_obs": 20, "horizon": 10, "random_state": 0, "progress": True}
         assert params(preset="paper")["t_obs"] == 8  # the preset's own window wins
         assert params(jobs=2)["progress"] is False  # no training bars from worker processes
     finally:
