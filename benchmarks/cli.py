@@ -147,32 +147,36 @@ def _cmd_run(args) -> int:
 
     from .config import ConfigError, resolve_config
     from .figures import figure_methods as drawing
+    from .multitask import execute_tasks, is_multitask, plan_tasks
     from .suite import execute, plan_run, stderr_is_terminal
 
     shown = _figure_methods(args)
     cli = {"preset": args.preset, "dataset": args.dataset, "horizons": args.horizons,
            "methods": args.methods, "folds": args.folds, "out": args.out, "jobs": args.jobs,
-           "executor": args.executor, "device": args.device,
+           "executor": args.executor, "device": args.device, "train_tasks": args.train_tasks,
            "seed": args.seed, "seeds": args.seeds, "resume": args.resume, "cache_dir": args.cache_dir,
            "report": False if args.no_report else None, "quoted": False if args.no_quoted else None}
     t0 = time.time()
     try:
         config = resolve_config(cli, args.config)
+        several = is_multitask(config)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # data quirks are listed in the manifest
-            plan = plan_run(config, progress=not args.quiet, verbose=args.verbose or stderr_is_terminal())
+            make_plan = plan_tasks if several else plan_run
+            plan = make_plan(config, progress=not args.quiet, verbose=args.verbose or stderr_is_terminal())
         if shown is not None:  # the dataset is loaded, nothing is written yet
             _check_figure_methods(shown, plan.methods)
         with drawing(shown):  # the report at the end of the run draws them
-            out = execute(plan)
+            out = (execute_tasks if several else execute)(plan)
     except ConfigError as e:
         raise UsageError(str(e)) from None
     manifest = json.loads((out / "manifest.json").read_text())
     if config.report:
-        if not args.quiet:
+        if not args.quiet and (out / "summary.md").exists():
             print((out / "summary.md").read_text())
         print(f"results in {out}/ ({time.time() - t0:.1f} s): metrics.csv, manifest.json, summary.md, "
-              f"tables in {out}/tables/, figures in {out}/figures/")
+              f"tables in {out}/tables/, figures in {out}/figures/"
+              + (f"; each task's in {out}/tasks/TASK/" if several else ""))
     else:
         print(f"results in {out}/ ({time.time() - t0:.1f} s): metrics.csv, manifest.json; "
               f"tables and figures: dvbench report {out}")
@@ -270,6 +274,7 @@ def _cmd_score(args) -> int:
 
 
 def _cmd_report(args) -> int:
+    from .crosstask import is_tasks_run, write_tasks_report
     from .figures import figure_methods as drawing
     from .report import ReportError, load_run, method_order, write_report
 
@@ -279,7 +284,10 @@ def _cmd_report(args) -> int:
             rows, manifest = load_run(args.dir)
             _check_figure_methods(shown, method_order(manifest, rows))
         with drawing(shown):
-            paths = write_report(args.dir, seed=args.seed, quoted=not args.no_quoted)
+            if is_tasks_run(args.dir):  # each task's report, then the headline over the tasks
+                paths = write_tasks_report(args.dir, seed=args.seed, quoted=not args.no_quoted)
+            else:
+                paths = write_report(args.dir, seed=args.seed, quoted=not args.no_quoted)
     except ReportError as e:
         raise UsageError(str(e)) from None
     print(f"wrote {len(paths)} files in {args.dir}: summary.md, tables/, figures/")
@@ -304,29 +312,41 @@ def _cmd_data_check(args) -> int:
     from pathlib import Path
 
     from dvbase.data import DataFormatError
+    from dvbase.data.jigsaws import task_folders
 
-    from .datasets import DatasetSpecError, load_dataset, parse_dataset
+    from .datasets import DatasetSpecError, load_dataset, load_tasks, parse_dataset, task_selection
 
     try:
         kind, path = parse_dataset(args.path)
+        selection = task_selection(args.path) if kind == "jigsaws" else None
     except DatasetSpecError as e:
         raise UsageError(str(e)) from None
-    if kind != "synthetic":  # a path that names nothing is a bad argument (2); a bad dataset is 1
+    if kind != "synthetic" and selection is None:  # a path that names nothing is a bad argument (2)
         p, need = Path(path), ("a JIGSAWS task folder" if kind == "jigsaws" else "a table spec (.toml)")
         if not p.exists():
             raise UsageError(f"dataset {args.path!r}: {path} does not exist; give {need}")
         if p.is_dir() != (kind == "jigsaws"):
             raise UsageError(f"dataset {args.path!r}: {path} is not {need}")
+        if kind == "jigsaws" and not any((p / d).is_dir() for d in ("kinematics", "transcriptions")) \
+                and not task_folders(p):
+            raise UsageError(f"dataset {args.path!r}: {path} is not {need} (no kinematics/ or transcriptions/) "
+                             "nor a folder of task folders")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # every quirk is listed in the summary
         try:
-            ts = load_dataset(args.path, rate_hz=args.rate_hz, strict=args.strict)
+            if selection is not None:  # a folder of task folders: each task's summary
+                sets = load_tasks(*selection, rate_hz=args.rate_hz, strict=args.strict)
+            else:
+                sets = {None: load_dataset(args.path, rate_hz=args.rate_hz, strict=args.strict)}
         except DatasetSpecError as e:
             raise UsageError(str(e)) from None
         except DataFormatError as e:
             print(f"dvbench: error: {e}", file=sys.stderr)
             return 1
-    print(ts.format_summary(per_trial=True))
+    for i, (task, ts) in enumerate(sets.items()):
+        if task is not None:
+            print(("\n" if i else "") + f"== task {task} ({i + 1} of {len(sets)}) ==")
+        print(ts.format_summary(per_trial=True))
     return 0
 
 
@@ -383,14 +403,22 @@ def build_parser() -> argparse.ArgumentParser:
                                    "which overrides the preset.")
     r.add_argument("--preset", help=f"{' or '.join(registry.PRESETS)} (default quick): dataset options, "
                                     "windows, horizons and the methods' hyperparameters")
-    r.add_argument("--dataset", help="synthetic (default), jigsaws:PATH or table:SPEC")
+    r.add_argument("--dataset", help="synthetic (default), jigsaws:PATH or table:SPEC; PATH a task folder, or "
+                                     "the folder of the task folders (each task its own benchmark), with the "
+                                     "tasks to run after a colon: jigsaws:JIGSAWS:Knot_Tying,Needle_Passing")
     r.add_argument("--methods", nargs="*", help="method names, e.g. hold kf-cv (default: every registered "
-                                                "method the dataset has inputs for; see `dvbench methods`)")
+                                                "method the dataset has inputs for; see `dvbench methods`); "
+                                                "NAME@all trains NAME on every task of the dataset, NAME@choose "
+                                                "on its task or every task, chosen on the validation user")
+    r.add_argument("--train-tasks", help="the tasks every method trains on in a run of several tasks: same "
+                                         "(default), all, choose (same or all, per fold on the validation user) "
+                                         "or task names, e.g. Suturing,Needle_Passing")
     r.add_argument("--horizons", help="horizon steps at 10 Hz, e.g. 1-20 (default) or 5,10,20")
     r.add_argument("--folds", nargs="*", help="run only the folds that hold out these users, e.g. B,C "
                                               "(default: every fold)")
     r.add_argument("--out", help="results folder (default runs/DATE-PRESET, numbered if taken)")
-    r.add_argument("--jobs", type=int, help="parallel fold x method jobs on this machine (joblib; default 1)")
+    r.add_argument("--jobs", type=int, help="parallel fold x method jobs on this machine (joblib; default: the "
+                                            "cores this process may use; the results do not depend on it)")
     r.add_argument("--executor", help="local (default) or dask://HOST:PORT to run the jobs on a Dask cluster")
     r.add_argument("--device", help="torch device of the methods that have one: cpu, cuda, cuda:N, mps; checked "
                                     "against this machine's before anything runs, only parsed with a Dask "

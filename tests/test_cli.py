@@ -199,8 +199,16 @@ def test_data_check_exit_codes(tmp_path, capsys):
     assert "unknown dataset" in _one_line_error(capsys)
     assert main(["data", "check", f"jigsaws:{tmp_path / 'missing'}"]) == 2
     assert "does not exist" in _one_line_error(capsys)
-    assert main(["data", "check", str(tmp_path)]) == 1  # a folder, but no JIGSAWS layout in it
+    # a folder with no JIGSAWS layout in it is no dataset: 2, as `dvbench run` says of it
+    assert main(["data", "check", str(tmp_path)]) == 2
     assert "not a JIGSAWS task folder" in _one_line_error(capsys)
+    assert main(["run", "--dataset", f"jigsaws:{tmp_path}", "--out", str(tmp_path / "o")]) == 2
+    assert "not a JIGSAWS task folder" in _one_line_error(capsys)
+    kin = tmp_path / "Suturing" / "kinematics" / "AllGestures"
+    kin.mkdir(parents=True)  # a JIGSAWS layout whose only trial cannot be read fails validation: 1
+    (kin / "Suturing_B001.txt").write_text("1 2 3\n")
+    assert main(["data", "check", str(tmp_path / "Suturing")]) == 1
+    assert "Suturing_B001" in _one_line_error(capsys)
     spec = tmp_path / "spec.toml"
     spec.write_text("data = [\n")
     assert main(["data", "check", str(spec)]) == 1

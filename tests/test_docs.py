@@ -123,6 +123,7 @@ def console_commands(text: str) -> list[tuple[str, list[str]]]:
 _MASKS = [
     (re.compile(r"\((\d+(\.\d+)?) s\b"), "(<seconds> s"),  # run times
     (re.compile(r"git commit `[0-9a-f]+`( \(with uncommitted changes\))?"), "git commit <commit>"),
+    (re.compile(r"executor local \(jobs=\d+\)"), "executor local (jobs=<cores>)"),  # --jobs defaults to the cores
 ]
 _NUMBER = re.compile(r"(-?\d+(?:\.\d+)?)")
 
