@@ -15,6 +15,8 @@
     dvbench study users [--dataset ...] [--preset quick|paper] [--methods M ...] [--seeds 0,1,2] [--jobs N]
                         [--folds B,C] [--max-users N] [--out DIR] [--resume] [--device cpu]
                         [--config FILE.toml] [-q | -v]
+    dvbench study tasks --dataset jigsaws:JIGSAWS [--preset quick|paper] [--methods M ...] [--seeds 0,1,2]
+                        [--folds B,C] [--out DIR] [--resume] [--cache-dir DIR] [--jobs N] [--no-report]
     dvbench windows export --out FILE.csv|FILE.parquet [--dataset ...] [--preset ...] [--t-obs N]
                            [--horizons 1-20] [--rate-hz 10] [--folds B,C] [--seed N] [--inputs]
                            [--config FILE.toml]
@@ -215,6 +217,41 @@ def _cmd_study_users(args) -> int:
     return 0
 
 
+def _cmd_study_tasks(args) -> int:
+    import json
+
+    from .config import ConfigError, resolve_config
+    from .study_tasks import execute_study_tasks, plan_study_tasks
+    from .suite import stderr_is_terminal
+
+    cli = {"preset": args.preset, "dataset": args.dataset, "methods": args.methods, "folds": args.folds,
+           "seeds": args.seeds, "out": args.out, "resume": args.resume, "device": args.device, "jobs": args.jobs,
+           "cache_dir": args.cache_dir, "report": False if args.no_report else None}
+    t0 = time.time()
+    try:
+        config = resolve_config(cli, args.config)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # data quirks: `dvbench data check` lists them
+            plan = plan_study_tasks(config, progress=not args.quiet, verbose=args.verbose or stderr_is_terminal())
+        out = execute_study_tasks(plan)
+    except ConfigError as e:
+        raise UsageError(str(e)) from None
+    if config.report:
+        if not args.quiet:
+            print((out / "study.md").read_text())
+        print(f"study in {out}/ ({time.time() - t0:.1f} s): study.md, study.csv, figures/fig_tasks_study.png; "
+              f"the headline over the tasks in summary.md; each task's results in {out}/tasks/TASK/")
+    else:
+        print(f"study in {out}/ ({time.time() - t0:.1f} s): metrics.csv, manifest.json; tables and figures: "
+              f"dvbench report {out}")
+    failed = json.loads((out / "manifest.json").read_text()).get("failed", {})
+    if failed:
+        print(f"dvbench: {len(failed)} of {len(plan.jobs)} jobs failed ({', '.join(failed)}); "
+              f"tracebacks in {out}/manifest.json", file=sys.stderr)
+        return 1
+    return 0
+
+
 def _cmd_windows_export(args) -> int:
     import json
 
@@ -275,6 +312,7 @@ def _cmd_score(args) -> int:
 
 def _cmd_report(args) -> int:
     from .crosstask import is_tasks_run, write_tasks_report
+    from .study_tasks import is_study, write_study_report
     from .figures import figure_methods as drawing
     from .report import ReportError, load_run, method_order, write_report
 
@@ -286,6 +324,8 @@ def _cmd_report(args) -> int:
         with drawing(shown):
             if is_tasks_run(args.dir):  # each task's report, then the headline over the tasks
                 paths = write_tasks_report(args.dir, seed=args.seed, quoted=not args.no_quoted)
+                if is_study(args.dir):
+                    paths += write_study_report(args.dir, seed=args.seed)
             else:
                 paths = write_report(args.dir, seed=args.seed, quoted=not args.no_quoted)
     except ReportError as e:
@@ -409,10 +449,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--methods", nargs="*", help="method names, e.g. hold kf-cv (default: every registered "
                                                 "method the dataset has inputs for; see `dvbench methods`); "
                                                 "NAME@all trains NAME on every task of the dataset, NAME@choose "
-                                                "on its task or every task, chosen on the validation user")
+                                                "on its task or every task, chosen on the validation user, "
+                                                "NAME@unseen on the other tasks only")
     r.add_argument("--train-tasks", help="the tasks every method trains on in a run of several tasks: same "
-                                         "(default), all, choose (same or all, per fold on the validation user) "
-                                         "or task names, e.g. Suturing,Needle_Passing")
+                                         "(default), all, choose (same or all, per fold on the validation user), "
+                                         "unseen (the other tasks only) or task names, e.g. Suturing,Needle_Passing")
     r.add_argument("--horizons", help="horizon steps at 10 Hz, e.g. 1-20 (default) or 5,10,20")
     r.add_argument("--folds", nargs="*", help="run only the folds that hold out these users, e.g. B,C "
                                               "(default: every fold)")
@@ -518,6 +559,35 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the progress inside each job too (per epoch) (default: a job bar on a terminal, "
                          "one line per finished job otherwise)")
     u.set_defaults(func=_cmd_study_users)
+
+    tk = stsub.add_parser("tasks", help="transfer across tasks: each method trained on its own task, on every "
+                                        "task, and on the other tasks only",
+                          description="For each task of a folder of task folders and each LOUO fold, fit each "
+                                      "method on the task's training users (same), on their trials of every "
+                                      "task (all), and on the other tasks alone (unseen), and score the "
+                                      "held-out user's trials of the task. Writes study.md, study.csv, "
+                                      "figures/fig_tasks_study.png, and every task's results as `dvbench run` "
+                                      "on the folder would.")
+    tk.add_argument("--dataset", required=True, help="jigsaws:PATH, PATH the folder of the task folders (the release's JIGSAWS "
+                                      "folder), optionally with tasks after a colon")
+    tk.add_argument("--preset", help=f"{' or '.join(registry.PRESETS)} (default quick)")
+    tk.add_argument("--methods", nargs="*", help="methods, without '@' (default: hold kf-singer gru-kf "
+                                                 "hsmm-filter hsmm)")
+    tk.add_argument("--seeds", help="seeds of the learned methods, e.g. 0,1,2 (default: one run)")
+    tk.add_argument("--folds", nargs="*", help="only the folds that hold out these users (default: every fold)")
+    tk.add_argument("--out", help="study folder (default runs/DATE-PRESET, numbered if taken)")
+    tk.add_argument("--resume", action="store_true", default=None,
+                    help="continue the study in --out, skipping finished jobs")
+    tk.add_argument("--cache-dir", help="model cache shared with other runs (default OUT/tasks/TASK/cache): a "
+                                        "run's same-task fits are reused")
+    tk.add_argument("--device", help="torch device of the methods that have one (default cpu)")
+    tk.add_argument("--jobs", type=int, help="parallel jobs on this machine (default: its cores)")
+    tk.add_argument("--config", help="a TOML file of `dvbench run` options (default: none)")
+    tk.add_argument("--no-report", action="store_true", help="no tables and figures (dvbench report DIR later)")
+    tv = tk.add_mutually_exclusive_group()
+    tv.add_argument("-q", "--quiet", action="store_true", help="no progress report, no table")
+    tv.add_argument("-v", "--verbose", action="store_true", help="the progress inside each job too")
+    tk.set_defaults(func=_cmd_study_tasks)
 
     wn = sub.add_parser("windows", help="the evaluation windows, for models outside the registry")
     wsub = wn.add_subparsers(dest="windows_command", parser_class=_Parser)

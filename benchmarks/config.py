@@ -98,7 +98,7 @@ class RunConfig:
         sets it to False.
     train_tasks : str or list of str
         Which tasks' trials every method trains on in a run of several tasks:
-        ``same`` (the default), ``all``, ``choose`` or task names
+        ``same`` (the default), ``all``, ``choose``, ``unseen`` or task names
         (:mod:`benchmarks.pooling`); ``[method_params.NAME] train_tasks`` and a
         method named ``NAME@all`` override it for one method.
     """

@@ -33,9 +33,8 @@ import numpy as np
 
 from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 
-from .multitask import TASKS_DIR
 from .report import ReportError, load_cells, write_report
-from .results import atomic_write_text
+from .results import TASKS_DIR, atomic_write_text
 from .stats import AXIS_MEAN, wilcoxon_p
 
 HEADLINE_S = (0.5, 1.0, 2.0)
@@ -125,6 +124,14 @@ def choose_rows(cells: list[dict], manifest: dict, methods: list[str]) -> dict:
 
     ``hold`` is the method named ``hold``; the recogniser is the best non-oracle
     estimator of any family.
+
+    Parameters
+    ----------
+    cells : list of dict
+        :func:`benchmarks.report.load_cells` of the task's folder.
+    manifest : dict
+    methods : list of str
+        In table order (ties go to the first).
     """
     out = {}
     for role, kind, families, higher in ROLES:
@@ -250,7 +257,15 @@ def _cell_text(r: dict) -> str:
 
 
 def headline_markdown(records: list[dict], tests: list[dict]) -> str:
-    """The headline table and the paired tests in Markdown."""
+    """The headline table and the paired tests in Markdown.
+
+    Parameters
+    ----------
+    records : list of dict
+        :func:`headline_records`.
+    tests : list of dict
+        :func:`paired_tests`.
+    """
     tasks = list(dict.fromkeys(r["task"] for r in records))
     by = {(r["task"], r["role"], r["metric"], r["horizon_s"]): r for r in records}
     lines = [f"## {len(tasks)} tasks: the headline", "",
@@ -360,7 +375,15 @@ def fig_tasks_ratio(per_task: dict):
 
 
 def load_tasks(out, seed: int | None = None) -> dict:
-    """``{task: (cells, manifest, methods)}`` of each task folder of ``out``."""
+    """``{task: (cells, manifest, methods)}`` of each task folder of ``out``.
+
+    Parameters
+    ----------
+    out : str or Path
+        A run of several tasks.
+    seed : int, optional
+        Bootstrap seed (each task run's own by default).
+    """
     return {t: load_cells(Path(out) / TASKS_DIR / t, seed) for t in task_folders(out)}
 
 

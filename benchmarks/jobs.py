@@ -69,6 +69,9 @@ class Job:
         ``(label, other tasks, cache key)`` of each training set to fit and choose
         among on the validation user, per forecast kind (``train_tasks = "choose"``);
         empty: no choice.
+    unseen : bool
+        The fit sees the :attr:`train_tasks` alone, never the target task
+        (``train_tasks = "unseen"``).
     """
 
     method: str
@@ -83,6 +86,7 @@ class Job:
     seed: int | None = None
     train_tasks: tuple = ()
     choices: tuple = ()
+    unseen: bool = False
 
     @property
     def name(self) -> str:
@@ -122,12 +126,16 @@ class FoldData:
     others : dict of str to TrialSet, optional
         Other tasks' trials of every user but the held-out and the validation one,
         for jobs that train across tasks (None when none does).
+    valid_others : dict of str to TrialSet, optional
+        The validation user's trials of the other tasks, where an ``unseen`` fit
+        validates.
     """
 
     train: object
     valid: object
     test: object
     others: dict | None = None
+    valid_others: dict | None = None
 
 
 @dataclass
@@ -459,7 +467,10 @@ def run_job(job: Job, data: FoldData, cache_dir=None) -> JobResult:
         cache = ModelCache(cache_dir)
         fits, hits = {}, []
         for label, others, key in job.fits():
-            train, valid = training_data(data.train, data.valid, [data.others[t] for t in others])
+            train, valid = training_data(data.train, data.valid, [data.others[t] for t in others],
+                                         unseen=job.unseen,
+                                         valid_others=[v for t, v in (data.valid_others or {}).items()
+                                                       if t in others])
             pred, hit = fitted_predictor(job, FoldData(train, valid, data.test), cache, key)
             fits[label] = (pred, train.state_names)
             hits.append(hit)

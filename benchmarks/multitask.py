@@ -28,11 +28,10 @@ from pathlib import Path
 
 from .config import ConfigError, RunConfig
 from .datasets import DatasetSpecError, load_tasks, task_selection
-from .results import SEED_COLUMN, atomic_write_text, metrics_csv_text, read_metrics
+from .results import SEED_COLUMN, TASKS_DIR, atomic_write_text, metrics_csv_text, read_metrics
 
 log = logging.getLogger("dvbench")
 
-TASKS_DIR = "tasks"
 
 
 @dataclass
@@ -82,7 +81,7 @@ def _pools(config: RunConfig) -> bool:
             or any("train_tasks" in p for p in config.method_params.values()))
 
 
-def plan_tasks(config: RunConfig, progress: bool = True, verbose: bool = True) -> TasksPlan:
+def plan_tasks(config: RunConfig, progress: bool = True, verbose: bool = True, methods_of=None) -> TasksPlan:
     """Check a run of several tasks and decide every task's jobs; nothing is written.
 
     Parameters
@@ -91,6 +90,9 @@ def plan_tasks(config: RunConfig, progress: bool = True, verbose: bool = True) -
         ``config.dataset`` names a folder of task folders (:func:`is_multitask`).
     progress, verbose : bool
         As for :func:`benchmarks.suite.plan_run`.
+    methods_of : callable, optional
+        ``methods_of(task, loaded) -> list of str``, the methods of one task, given
+        every loaded task's TrialSet (default: ``config.methods`` on every task).
 
     Raises
     ------
@@ -117,7 +119,8 @@ def plan_tasks(config: RunConfig, progress: bool = True, verbose: bool = True) -
     plans = {}
     for task in tasks:
         cfg = replace(config, dataset=f"jigsaws:{Path(root) / task}", out=str(out / TASKS_DIR / task),
-                      cache_dir=config.cache_dir)
+                      cache_dir=config.cache_dir,
+                      methods=methods_of(task, loaded) if methods_of else config.methods)
         others = {t: ts for t, ts in loaded.items() if t != task} if _pools(config) else None
         try:
             plans[task] = plan_run(cfg, trials=loaded[task], progress=progress, verbose=verbose,

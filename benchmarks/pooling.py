@@ -9,10 +9,13 @@ at a time. By default a method fits on that task's training users (``same``); wi
 - a list of task names: those tasks (the target task is always included);
 - ``"choose"``: fit both ``same`` and ``all`` and keep, per forecast kind
   (trajectory, state, current-state estimate), the one that scores better on the
-  fold's validation user (:func:`choose_on_validation`).
+  fold's validation user (:func:`choose_on_validation`);
+- ``"unseen"``: every *other* task and not the target: the method never sees a
+  trial of the task it is scored on (``dvbench study tasks``). Its validation user's
+  trials are those of the other tasks too.
 
 The held-out user and the fold's validation user are left out of every task's
-training data; validation stays on the target task. State models train in the union
+training data; validation stays on the target task (but for ``unseen``). State models train in the union
 vocabulary (:func:`dvbase.data.tasks.pool_tasks`, gestures matched by name) and their
 forecasts are masked to the target task's vocabulary (:func:`mask_to_task`), so a
 pooled state model never predicts a gesture the target task does not have.
@@ -27,15 +30,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from dvbase.data import make_windows
+from dvbase.data import TrialSet, make_windows
 from dvbase.data.tasks import pool_tasks, shared_states, with_vocabulary
 from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY, StateForecast
 
 from .errors import ConfigError
 
-SAME, ALL, CHOOSE = "same", "all", "choose"
-KEYWORDS = (SAME, ALL, CHOOSE)
-ALLOWED = "allowed: same, all, choose, or task names (a list, or joined by ',' or '+')"
+SAME, ALL, CHOOSE, UNSEEN = "same", "all", "choose", "unseen"
+KEYWORDS = (SAME, ALL, CHOOSE, UNSEEN)
+ALLOWED = "allowed: same, all, choose, unseen, or task names (a list, or joined by ',' or '+')"
 
 
 def check_train_tasks(value, what: str = "train_tasks"):
@@ -90,7 +93,7 @@ def candidates(value, target: str, tasks) -> list[tuple[str, tuple]]:
     -------
     list of (str, tuple of str)
         One entry, or two for ``choose`` (``same`` first); the other tasks exclude
-        the target.
+        the target (for ``unseen`` they are all the fit sees).
 
     Raises
     ------
@@ -104,6 +107,10 @@ def candidates(value, target: str, tasks) -> list[tuple[str, tuple]]:
         return [(ALL, others)]
     if value == CHOOSE:
         return [(SAME, ()), (ALL, others)]
+    if value == UNSEEN:
+        if not others:
+            raise ConfigError("train_tasks 'unseen' needs a dataset of two tasks or more")
+        return [(UNSEEN, others)]
     unknown = [t for t in value if t not in tasks]
     if unknown:
         raise ConfigError(f"train_tasks: task {unknown[0]!r} is not in the dataset; its tasks: {', '.join(tasks)}")
@@ -138,7 +145,7 @@ def check_pooling(method: str, method_tasks, target, others: dict) -> None:
                               f"common ({', '.join(ts.state_names)} against {', '.join(target.state_names)})")
 
 
-def training_data(train, valid, others: list):
+def training_data(train, valid, others: list, unseen: bool = False, valid_others: list = ()):
     """The fit's training and validation sets when ``others`` are pooled with ``train``.
 
     Parameters
@@ -149,15 +156,25 @@ def training_data(train, valid, others: list):
         Its validation user.
     others : list of TrialSet
         Other tasks' trials (the held-out and validation users already left out).
+    unseen : bool, default False
+        Train on ``others`` alone and validate on ``valid_others``: the target
+        task's trials are not used at all.
+    valid_others : list of TrialSet
+        The validation user's trials of the other tasks (for ``unseen``).
 
     Returns
     -------
     train, valid : TrialSet
-        In the union vocabulary (``train`` unchanged when ``others`` is empty).
+        In the union vocabulary (``train`` unchanged when ``others`` is empty);
+        ``valid`` None when there is no validation user (or, for ``unseen``, when
+        it has no trial of another task).
     """
     if not others:
         return train, valid
-    pooled = pool_tasks(train, others)
+    pooled = pool_tasks(train, others, include_target=not unseen)
+    if unseen:
+        trials = [t for ts in valid_others for t in with_vocabulary(ts, pooled.state_names).trials]
+        return pooled, TrialSet(trials, train.name, pooled.state_names, train.quirks) if trials else None
     return pooled, None if valid is None else with_vocabulary(valid, pooled.state_names)
 
 
@@ -254,7 +271,18 @@ def choose_on_validation(scores: dict, kinds) -> dict:
 
 
 def validation_windows(valid, t_obs: int, horizon: int):
-    """The validation user's windows for the choice, or None when it has none."""
+    """The validation user's windows for the choice, or None when it has none.
+
+    Parameters
+    ----------
+    valid : TrialSet or None
+    t_obs, horizon : int
+        Rows observed and forecast.
+
+    Returns
+    -------
+    Windows or None
+    """
     if valid is None:
         return None
     w = make_windows(valid, t_obs=t_obs, horizon=horizon)

@@ -222,7 +222,8 @@ def _trained_on(name: str, inner_name: str, tasks: str) -> MethodSpec:
     except ConfigError as e:
         raise KeyError(str(e)) from None
     what = {"all": "every task of the dataset", "same": "its own task",
-            "choose": "its own task or every task, chosen on the validation user"}.get(value, label(value))
+            "choose": "its own task or every task, chosen on the validation user",
+            "unseen": "the other tasks only, never its own"}.get(value, label(value))
     spec = replace(inner, name=f"{inner.name}@{label(value)}", train_tasks=value,
                    description=f"{inner.description}; trained on {what}")
     _WRAPPED[name] = _WRAPPED[spec.name] = spec

@@ -35,6 +35,8 @@ import numpy as np
 METRIC_COLUMNS = ("dataset", "method", "task", "fold", "horizon_step", "horizon_s", "variable",
                   "metric", "value", "n")
 SEED_COLUMN = "seed"
+TASKS_DIR = "tasks"
+"""The folder of a run of several tasks that holds one results folder per task."""
 """The column a run with ``--seeds`` adds: the job's ``random_state``, empty for a method run once."""
 SEEDED_METRIC_COLUMNS = METRIC_COLUMNS[:4] + (SEED_COLUMN,) + METRIC_COLUMNS[4:]
 

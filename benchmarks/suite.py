@@ -58,7 +58,7 @@ from .config import ConfigError, RunConfig, resolve_config  # noqa: F401  (re-ex
 from .datasets import DatasetSpecError, load_dataset
 from .executors import make_executor
 from .jobs import FoldData, Job, JobResult
-from .pooling import SAME, candidates, check_pooling, check_train_tasks
+from .pooling import SAME, UNSEEN, candidates, check_pooling, check_train_tasks
 from .pooling import label as pooling_label
 from .report import write_report
 from .results import (atomic_write_bytes, atomic_write_text, clean_partial, collect_rows, job_paths,
@@ -139,6 +139,9 @@ class RunPlan:
         forecast or recognise states).
     task : str or None
         The task's name in a run of several tasks (the progress lines show it).
+    fold_valid_others : dict or None
+        Per held-out user, its validation user's trials of the other tasks (for
+        ``unseen`` fits, which validate there).
     """
 
     config: RunConfig
@@ -154,6 +157,7 @@ class RunPlan:
     fold_others: dict | None = None
     skipped: list = field(default_factory=list)
     task: str | None = None
+    fold_valid_others: dict | None = None
 
 
 def resolve_methods(config: RunConfig, trials) -> list[str]:
@@ -254,7 +258,18 @@ def method_train_tasks(spec, config: RunConfig):
 
 
 def unlabeled_skips(methods: list, trials: TrialSet) -> list:
-    """The methods that only forecast or recognise states, when ``trials`` has no labeled frame."""
+    """The methods that only forecast or recognise states, when ``trials`` has no labeled frame.
+
+    Parameters
+    ----------
+    methods : list of str
+    trials : TrialSet
+
+    Returns
+    -------
+    list of str
+        Empty when some frame is labeled.
+    """
     if any((t.states >= 0).any() for t in trials):
         return []
     return [m for m in methods if set(registry.get(m).tasks) <= {STATE, ESTIMATE}]
@@ -273,6 +288,24 @@ def fold_other_tasks(fold, others: dict) -> dict:
         leave = [u for u in (fold.test_user, fold.valid_user) if u is not None and u in ts.users()]
         out[task] = ts.select(exclude=leave) if leave else ts
     return out
+
+
+def fold_valid_other_tasks(fold, others: dict) -> dict:
+    """The validation user's trials of the other tasks (where a fit on them alone validates, ``unseen``).
+
+    Parameters
+    ----------
+    fold : Fold
+    others : dict of str to TrialSet
+
+    Returns
+    -------
+    dict of str to TrialSet
+        Only the tasks that hold a trial of that user.
+    """
+    if fold.valid_user is None:
+        return {}
+    return {task: ts.select(users=[fold.valid_user]) for task, ts in others.items() if fold.valid_user in ts.users()}
 
 
 def _default_out(preset: str) -> Path:
@@ -364,7 +397,7 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
                           + (" (it has no labeled frame)" if skipped else ""))
     folds = louo_folds(config, trials, config.validation)
     tasks = (task, *others) if others is not None else ()
-    fold_others = None
+    fold_others = fold_valid_others = None
 
     parallel = config.executor != "local" or config.jobs > 1
     fp = trials.fingerprint()
@@ -401,6 +434,7 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
             info[name]["train_tasks"] = pooling_label(train_tasks)
             if fold_others is None:
                 fold_others = {f.test_user: fold_other_tasks(f, others) for f in folds}
+                fold_valid_others = {f.test_user: fold_valid_other_tasks(f, others) for f in folds}
         for seed in seeds:
             for fold in folds:
                 # the seed is in the key through params["random_state"]: the same fit as an
@@ -409,10 +443,12 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
                         "params": keyed_of[seed], "train": [t.trial_id for t in fold.train],
                         "valid": [t.trial_id for t in fold.valid] if fold.valid is not None else None,
                         "code": code}
-                keyed = [(lb, ot, _pooled_key(base, fold_others, fold.test_user, ot)) for lb, ot in fits]
+                keyed = [(lb, ot, _pooled_key(base, fold_others, fold.test_user, ot, lb == UNSEEN,
+                                              fold_valid_others)) for lb, ot in fits]
                 if len(keyed) == 1:
                     jobs.append(Job(name, fold.test_user, spec.factory, params_of[seed], keyed[0][2], trials.name,
-                                    config.t_obs, tuple(config.horizons), code, seed, train_tasks=keyed[0][1]))
+                                    config.t_obs, tuple(config.horizons), code, seed, train_tasks=keyed[0][1],
+                                    unseen=keyed[0][0] == UNSEEN))
                 else:
                     jobs.append(Job(name, fold.test_user, spec.factory, params_of[seed],
                                     cache_key({"choices": [k for *_, k in keyed]}), trials.name, config.t_obs,
@@ -448,17 +484,24 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
                                   "resume with the same options, or choose another --out")
     cache_dir = Path(config.cache_dir) if config.cache_dir else out / "cache"
     return RunPlan(config, trials, methods, folds, jobs, out, cache_dir, info, resume_key, progress,
-                   fold_others, skipped, task)
+                   fold_others, skipped, task, fold_valid_others)
 
 
-def _pooled_key(base: dict, fold_others: dict | None, user: str, other_tasks: tuple) -> str:
+def _pooled_key(base: dict, fold_others: dict | None, user: str, other_tasks: tuple, unseen: bool = False,
+                fold_valid_others: dict | None = None) -> str:
     """The cache key of a fit on ``base``'s training trials plus those of ``other_tasks``.
 
     Without other tasks it is the key of a run of one task, so such a run's cache serves it.
+    ``unseen``: on the other tasks' trials alone, validated on the validation user's trials of them.
     """
     if not other_tasks:
         return cache_key(base)
     extra = [fold_others[user][t] for t in other_tasks]
+    if unseen:
+        valid = [fold_valid_others[user][t] for t in other_tasks if t in fold_valid_others[user]]
+        return cache_key({**base, "train": [t.trial_id for ts in extra for t in ts],
+                          "valid": [t.trial_id for ts in valid for t in ts], "train_tasks": list(other_tasks),
+                          "unseen": True, "others": [ts.fingerprint() for ts in extra + valid]})
     return cache_key({**base, "train": base["train"] + [t.trial_id for ts in extra for t in ts],
                       "train_tasks": list(other_tasks), "others": [ts.fingerprint() for ts in extra]})
 
@@ -695,8 +738,9 @@ def execute(plan: RunPlan) -> Path:
             progress.finish(res.name, res.ok, res.info.get("total_s"), res.error)
 
         try:
-            others = plan.fold_others or {}
-            executor.map(pending, {f.test_user: FoldData(f.train, f.valid, f.test, others.get(f.test_user))
+            others, valid_others = plan.fold_others or {}, plan.fold_valid_others or {}
+            executor.map(pending, {f.test_user: FoldData(f.train, f.valid, f.test, others.get(f.test_user),
+                                                         valid_others.get(f.test_user))
                                    for f in plan.folds},
                          # absolute: a reused joblib worker keeps the working folder it started in
                          str(plan.cache_dir.resolve()), on_result, on_start=lambda job: progress.start(job.name))

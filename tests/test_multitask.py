@@ -207,11 +207,13 @@ def test_a_pooled_fit_sees_the_other_tasks_but_never_the_held_out_or_validation_
     registry.register(MethodSpec("fake-recorder", TrainRecorder, "remembers its training trials"))
     try:
         cfg = resolve_config({"dataset": f"jigsaws:{tasks_root}:Beta", "methods": ["fake-recorder@all",
-                              "fake-recorder"], "horizons": "1-5", "out": str(tmp_path / "o"), "jobs": 1})
+                              "fake-recorder", "fake-recorder@unseen"], "horizons": "1-5",
+                              "out": str(tmp_path / "o"), "jobs": 1})
         plan = plan_tasks(cfg, progress=False)
         beta = plan.plans["Beta"]
         for fold in beta.folds:
-            data = FoldData(fold.train, fold.valid, fold.test, beta.fold_others[fold.test_user])
+            data = FoldData(fold.train, fold.valid, fold.test, beta.fold_others[fold.test_user],
+                            beta.fold_valid_others[fold.test_user])
             for job in (j for j in beta.jobs if j.fold == fold.test_user):
                 res = run_job(job, data, str(tmp_path / "cache"))
                 assert res.ok, res.error
@@ -224,10 +226,17 @@ def test_a_pooled_fit_sees_the_other_tasks_but_never_the_held_out_or_validation_
                     assert tasks == {"Alpha", "Beta", "Gamma"}
                     assert fitted.state_names_[:8] == beta.trials.state_names  # the union, Beta's first
                     assert len(fitted.state_names_) == 12
+                elif job.method == "fake-recorder@unseen":  # never a trial of Beta, validated off Beta too
+                    assert tasks == {"Alpha", "Gamma"} and fitted.state_names_[:8] == beta.trials.state_names
+                    assert {tid.split("_")[0] for tid in fitted.valid_ids_} == {"Alpha", "Gamma"}
+                    assert {tid.split("_")[1][0] for tid in fitted.valid_ids_} == {fold.valid_user}
+                    continue
                 else:
                     assert tasks == {"Beta"} and fitted.state_names_ == beta.trials.state_names
                 assert {tid.split("_")[0] for tid in fitted.valid_ids_} == {"Beta"}  # validation stays on Beta
         assert plan.plans["Beta"].method_info["fake-recorder@all"]["train_tasks"] == "all"
+        keys = {j.method: j.cache_key for j in beta.jobs if j.fold == beta.folds[0].test_user}
+        assert len(set(keys.values())) == 3  # three different fits, three cache entries
     finally:
         registry._REGISTRY.pop("fake-recorder", None)
         registry._WRAPPED.clear()
@@ -289,3 +298,92 @@ def test_the_shared_copys_tasks_load_with_their_quirks():
     np_ = load_jigsaws(root, task="Needle_Passing")
     assert np_.state_names == ("G1", "G2", "G3", "G4", "G5", "G6", "G8", "G11")
     assert not any((t.states >= 0).any() for t in np_.select(users="G"))  # G has no Needle_Passing labels
+
+
+def _cells(task_kind, metric, variable, seconds, values, method, oracle=False):
+    """Report cells of one method at several horizons: ``values[s]`` is ``{fold: value}``."""
+    out = []
+    for step, s in enumerate(seconds, start=1):
+        folds = values[s]
+        v = np.array(list(folds.values()))
+        out.append({"method": method, "task": task_kind, "horizon_step": 0 if s == 0 else step, "horizon_s": s,
+                    "variable": variable, "metric": metric, "mean": float(v.mean()), "ci_low": float(v.min()),
+                    "ci_high": float(v.max()), "folds": folds, "oracle": oracle})
+    return out
+
+
+def _task_cells(scale):
+    """One task's cells: hold, two filters, a GRU, a Markov model, a recogniser; per-user values scaled."""
+    from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
+
+    users, secs = ("B", "C", "D"), (0.5, 1.0, 2.0)
+    traj = lambda k: {s: {u: scale * k * s * (1 + 0.1 * i) for i, u in enumerate(users)} for s in secs}
+    acc = lambda a: {s: {u: a - 0.01 * i for i, u in enumerate(users)} for s in secs}
+    cells = (_cells(TRAJECTORY, "mae", "xyz", secs, traj(10.0), "hold")
+             + _cells(TRAJECTORY, "mae", "xyz", secs, traj(9.0), "kf-a")
+             + _cells(TRAJECTORY, "mae", "xyz", secs, traj(9.5), "kf-b")
+             + _cells(TRAJECTORY, "mae", "xyz", secs, traj(8.0), "gru-c")
+             + _cells(TRAJECTORY, "mae", "xyz", secs, traj(1.0), "oracle-d", oracle=True)
+             + _cells(STATE, "accuracy", "state", secs, acc(0.6), "hsmm")
+             + _cells(STATE, "accuracy", "state", secs, acc(0.7), "gru-c")
+             + _cells(ESTIMATE, "accuracy", "state", (0.0,), {0.0: {u: 0.8 for u in users}}, "hsmm-filter")
+             + _cells(ESTIMATE, "edit", "state", (0.0,), {0.0: {u: 70.0 for u in users}}, "hsmm-filter"))
+    factories = {"hold": "dvbase.reference.Hold", "kf-a": "dvbase.kalman.K", "kf-b": "dvbase.kalman.K",
+                 "gru-c": "davincinet.gru.G", "oracle-d": "dvbase.reference.O", "hsmm": "dvbase.markov.H",
+                 "hsmm-filter": "dvbase.markov.H"}
+    manifest = {"method_info": {m: {"factory": f, "oracle": m == "oracle-d"} for m, f in factories.items()}}
+    return cells, manifest, list(factories)
+
+
+def test_the_cross_task_headline_names_each_familys_best_and_pairs_every_user_of_every_task():
+    from benchmarks.crosstask import choose_rows, headline_markdown, headline_records, paired_tests
+
+    per_task = {"Alpha": _task_cells(1.0), "Beta": _task_cells(3.0)}
+    rows = choose_rows(*per_task["Alpha"])
+    assert rows == {"hold": "hold", "best filter": "kf-a", "best learned": "gru-c", "best Markov": "hsmm",
+                    "best learned state": "gru-c", "best recogniser": "hsmm-filter"}  # never the oracle
+    records = headline_records(per_task)
+    learned = [r for r in records if r["role"] == "best learned"]
+    assert len(learned) == 6 and all(abs(r["ratio_to_hold"] - 0.8) < 1e-12 for r in learned)
+    beta_1s = next(r for r in learned if r["task"] == "Beta" and r["horizon_s"] == 1.0)
+    assert abs(beta_1s["mean"] - 3.0 * 8.0 * 1.1) < 1e-12  # the mean over users (1.0, 1.1, 1.2)
+    traj, state = paired_tests(per_task)
+    assert traj["n"] == 6 and traj["wins"] == 6  # three users of each of two tasks, all for the GRU
+    assert abs(traj["mean_a"] - 0.8) < 1e-12 and abs(traj["mean_b"] - 0.9) < 1e-12
+    assert abs(traj["p"] - 2 / 2 ** 6) < 1e-12  # the exact two-sided p when all six agree
+    assert state["n"] == 6 and state["wins"] == 6
+    md = headline_markdown(records, [traj, state])
+    assert "| Beta | best filter | `kf-a` |" in md and "| Alpha | best recogniser | `hsmm-filter` | 80.0" in md
+
+
+def test_the_study_of_tasks_trains_each_method_three_ways(tasks_root, tmp_path, capsys):
+    from benchmarks.study_tasks import coverage, study_methods
+
+    loaded = load_tasks(str(tasks_root), ("Alpha", "Beta", "Gamma"))
+    # Alpha has G1-G8, Beta G5-G12, Gamma no labels: Beta covers Alpha's G5-G8 frames only
+    share = coverage(loaded["Alpha"], [loaded["Beta"], loaded["Gamma"]])
+    a = loaded["Alpha"]
+    frames = np.concatenate([t.states for t in a])
+    assert abs(share - np.mean(frames[frames >= 0] >= 4)) < 1e-12
+    assert coverage(loaded["Gamma"], [a]) == 0.0
+    with fake_methods():
+        names = study_methods(["fake-cv", "fake-prior"], "Beta", loaded)
+        assert names[:3] == ["fake-cv", "fake-cv@all", "fake-cv@unseen"]
+        assert ("fake-prior@unseen" in names) == (coverage(loaded["Beta"], [a, loaded["Gamma"]]) >= 0.5)
+        out = tmp_path / "study"
+        assert main(["study", "tasks", "-q", "--dataset", f"jigsaws:{tasks_root}:Alpha,Beta", "--methods",
+                     "fake-cv", "--out", str(out), "--jobs", "1"]) == 0
+        assert main(["study", "tasks", "-q", "--dataset", f"jigsaws:{tasks_root}", "--methods", "fake-cv@all",
+                     "--out", str(tmp_path / "o")]) == 2
+    assert "makes the same, all, unseen rows itself" in capsys.readouterr().err
+    text = (out / "study.md").read_text()
+    for task in ("Alpha", "Beta"):
+        assert f"| {task} | `fake-cv` |" in text
+    assert (out / "figures" / "fig_tasks_study.png").stat().st_size > 0
+    assert (out / "tables" / "tasks_headline.md").exists() and (out / "summary.md").exists()
+    man = json.loads((out / "tasks" / "Beta" / "manifest.json").read_text())
+    assert man["method_info"]["fake-cv@unseen"]["train_tasks"] == "unseen"
+    before = (out / "study.md").read_bytes()
+    (out / "study.md").unlink()
+    assert main(["report", str(out)]) == 0  # the report of a study writes its tables again
+    assert (out / "study.md").read_bytes() == before

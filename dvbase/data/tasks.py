@@ -73,7 +73,7 @@ def with_vocabulary(trials: TrialSet, state_names: Sequence[str], name: str | No
     return out
 
 
-def pool_tasks(target: TrialSet, others: Sequence[TrialSet]) -> TrialSet:
+def pool_tasks(target: TrialSet, others: Sequence[TrialSet], include_target: bool = True) -> TrialSet:
     """The target's trials and the others' in one set, in their union vocabulary.
 
     Parameters
@@ -82,6 +82,9 @@ def pool_tasks(target: TrialSet, others: Sequence[TrialSet]) -> TrialSet:
         The task a model is scored on (its trials come first).
     others : sequence of TrialSet
         Trials of other tasks with the same kinematic series, targets and rate.
+    include_target : bool, default True
+        False: only the others' trials (training for a task never seen), still in
+        the vocabulary that lists the target's states first.
 
     Returns
     -------
@@ -95,7 +98,7 @@ def pool_tasks(target: TrialSet, others: Sequence[TrialSet]) -> TrialSet:
         target's (the message names both sets and the field).
     """
     vocab = union_vocabulary(target, others)
-    trials = list(with_vocabulary(target, vocab).trials)
+    trials = list(with_vocabulary(target, vocab).trials) if include_target else []
     for ts in others:
         for field in ("kinematic_names", "target_names", "event_names", "rate_hz"):
             if len(ts) and len(target) and getattr(ts, field) != getattr(target, field):
@@ -106,6 +109,15 @@ def pool_tasks(target: TrialSet, others: Sequence[TrialSet]) -> TrialSet:
 
 
 def shared_states(target: TrialSet, other: TrialSet) -> tuple:
-    """The state names ``target`` and ``other`` both have, in the target's order."""
+    """The state names ``target`` and ``other`` both have, in the target's order.
+
+    Parameters
+    ----------
+    target, other : TrialSet
+
+    Returns
+    -------
+    tuple of str
+    """
     theirs = set(other.state_names)
     return tuple(s for s in target.state_names if s in theirs)
