@@ -269,21 +269,24 @@ class RNNFilter(StateEstimator):
         return (ESTIMATE, STATE) if int(self.horizon) > 0 else (ESTIMATE,)
 
     # ------------------------------------------------------------------ inputs
+    _whole = ("hidden", "layers", "crop", "crops_per_trial", "batch_size")  # whole numbers >= 1
+
     def _check_params(self):
         self._position_choices()  # a bad candidate is an error before anything trains
-        for name in ("hidden", "layers", "crop", "crops_per_trial", "batch_size"):
+        what = type(self).__name__
+        for name in self._whole:
             v = getattr(self, name)
             if int(v) != v or v < 1:
-                raise ValueError(f"RNNFilter: {name} must be a whole number >= 1, got {v!r}")
+                raise ValueError(f"{what}: {name} must be a whole number >= 1, got {v!r}")
         if int(self.horizon) != self.horizon or self.horizon < 0:
-            raise ValueError(f"RNNFilter: horizon must be a whole number >= 0, got {self.horizon!r}")
+            raise ValueError(f"{what}: horizon must be a whole number >= 0, got {self.horizon!r}")
         if not 0 <= self.time_jitter < 1:
-            raise ValueError(f"RNNFilter: time_jitter must be in [0, 1), got {self.time_jitter!r}")
+            raise ValueError(f"{what}: time_jitter must be in [0, 1), got {self.time_jitter!r}")
         if not self.rotate_deg >= 0 or not self.input_noise >= 0:
-            raise ValueError("RNNFilter: rotate_deg and input_noise must be >= 0")
+            raise ValueError(f"{what}: rotate_deg and input_noise must be >= 0")
 
     def _position_choices(self) -> tuple:
-        return candidates(self.positions, POSITIONS, "RNNFilter: positions")
+        return candidates(self.positions, POSITIONS, f"{type(self).__name__}: positions")
 
     def _raw(self, kinematics, rel_positions, origin, prev_position=None) -> np.ndarray:
         return row_inputs(kinematics, rel_positions, self.layout_.kinematic_names, self.layout_.rate_hz,
@@ -374,12 +377,22 @@ class RNNFilter(StateEstimator):
         self._net64 = None
         return self
 
+    _name = "rnn-filter"  # the seeds' labels and the progress bar's
+
+    def _make_net(self, n_in: int, K: int, H: int) -> nn.Module:
+        """The untrained net: ``net(x) -> (logits (B, T, H + 1, K), state)``."""
+        return RecurrentHeads(n_in, K, int(self.hidden), int(self.layers), H, self.dropout)
+
+    def _loss(self, net: nn.Module, X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
+        """The training loss of a batch: inputs (B, T, n_in), labels (B, T, H + 1)."""
+        return heads_loss(net(X)[0], Y, self.future_weight)
+
     def _train(self, train: TrialSet, valid: TrialSet | None, epochs: int):
         """A net trained on ``train`` for at most ``epochs`` (early-stopped on ``valid``), and its FitHistory."""
         K, H = len(self.state_names_), int(self.horizon)
         rotation = SceneRotation(train.kinematic_names, train.target_names) if self.rotate_deg > 0 else None
-        seed_torch(split_seed(self.random_state, "rnn-filter"))
-        net = RecurrentHeads(self.scaler_.mean.shape[0], K, int(self.hidden), int(self.layers), H, self.dropout)
+        seed_torch(split_seed(self.random_state, self._name))
+        net = self._make_net(self.scaler_.mean.shape[0], K, H)
         trials = list(train)
 
         def batches(rng):
@@ -390,8 +403,7 @@ class RNNFilter(StateEstimator):
                 yield add_input_noise(X, self.input_noise, rng), torch.as_tensor(shifted_labels(Y.numpy(), H))
 
         def loss(batch):
-            X, Y = batch
-            return heads_loss(net(X)[0], Y, self.future_weight)
+            return self._loss(net, *batch)
 
         valid_fn = None
         if valid is not None:
@@ -412,8 +424,8 @@ class RNNFilter(StateEstimator):
 
         history = fit_module(net, batches=batches, loss_fn=loss, valid_fn=valid_fn, epochs=epochs, lr=self.lr,
                              weight_decay=self.weight_decay, patience=int(self.patience),
-                             seed=split_seed(self.random_state, "rnn-filter-batches"), progress=self.progress,
-                             desc="rnn-filter" if valid is not None else "rnn-filter refit")
+                             seed=split_seed(self.random_state, f"{self._name}-batches"), progress=self.progress,
+                             desc=self._name if valid is not None else f"{self._name} refit")
         return net, history
 
     # ------------------------------------------------------------------ inference

@@ -20,7 +20,8 @@ cosine, the epoch of the lowest joint validation loss), reported beside it.
 
 from davincinet.fusion import FusionKVE
 from davincinet.predictors import KVE, DaVinciNetPredictor
-from dvbase.markov import SemiMarkovPredictor
+from dvbase.markov import HMMFilter, SemiMarkovPredictor
+from dvbase.markov.hybrid import HybridHSMM
 
 from ..registry import MethodSpec, register
 
@@ -93,6 +94,12 @@ register(MethodSpec(
     "fusion-k", FusionKVE,
     "Fusion-K: Fusion-KVE on kinematics alone, davincinet-kin's estimator (its inputs chosen on the validation user)",
     presets={name: {"modalities": ("kinematics",), **est} for name, est in ESTIMATORS.items()}))
+register(MethodSpec(
+    "fusion-k-hsmm", HybridHSMM,
+    "hsmm's explicit-duration filter and forecast on Fusion-K's scaled likelihood plus the Gaussian HMM's "
+    "emissions (recognition that does not flicker)",
+    presets={name: {"hmm": HMMFilter(), "estimator": FusionKVE(modalities=("kinematics",), **est)}
+             for name, est in ESTIMATORS.items()}))
 register(MethodSpec(
     "semi-markov-fusion-k", SemiMarkovPredictor,
     "explicit-duration semi-Markov chain from the state and time-in-state Fusion-K decodes causally",

@@ -2,7 +2,9 @@
 and ``gru-kf``, the same net correcting the tuned Singer filter's forecast; the
 whole-history state models ``rnn-filter`` (a causal GRU from the trial's first row)
 and ``neural-hsmm`` (its posterior as a scaled likelihood, with the Gaussian HMM's
-emissions, in ``hsmm``'s explicit-duration filter and forecast).
+emissions, in ``hsmm``'s explicit-duration filter and forecast); ``tcn-filter``, a
+causal multi-stage TCN (MS-TCN, forward-only) in ``rnn-filter``'s place, and
+``tcn-hsmm``, the explicit-duration filter on its scaled likelihood.
 
 ``quick`` keeps the default ``dvbench run`` short (a stride over the training windows,
 few epochs); ``paper`` is the recipe measured on JIGSAWS in docs/methods.md (64 units,
@@ -12,6 +14,7 @@ Adam 1e-3 with weight decay 1e-4, dropout 0.2, epoch chosen on the validation us
 
 from davincinet.gru import GRUPredictor
 from davincinet.recognizer import RNNFilter
+from davincinet.tcn_filter import TCNFilter
 from dvbase.markov import HMMFilter
 from dvbase.markov.hybrid import HybridHSMM
 
@@ -43,3 +46,14 @@ register(MethodSpec(
     "neural-hsmm-post", HybridHSMM,
     "rnn-filter's posterior as the state belief, hsmm's duration model carrying the time in state and forecasting",
     presets={"quick": {"belief": "posterior"}, "paper": {"belief": "posterior"}}, inner="rnn-filter"))
+
+TCN_QUICK = dict(hidden=32, levels=4, stages=2, epochs=5, patience=3, crop=400, crops_per_trial=2, refit=False,
+                 progress=False)
+register(MethodSpec(
+    "tcn-filter", TCNFilter,
+    "causal multi-stage TCN (MS-TCN, forward-only) with its smoothing loss: the current state and 1..H rows ahead",
+    presets={"quick": dict(TCN_QUICK), "paper": {}}))
+register(MethodSpec(
+    "tcn-hsmm", HybridHSMM,
+    "hsmm's explicit-duration filter and forecast on tcn-filter's scaled likelihood plus the Gaussian HMM's emissions",
+    presets={"quick": dict(HYBRID), "paper": dict(HYBRID)}, inner="tcn-filter"))
