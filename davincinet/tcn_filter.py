@@ -96,7 +96,19 @@ class MultiStageTCN(nn.Module):
         return out
 
     def forward(self, x: torch.Tensor, h0=None):
-        """The last stage's logits, shape (B, T, H + 1, K), and None (no recurrent state: as RNNFilter's net)."""
+        """The last stage's logits and None (no recurrent state), as RNNFilter's net returns them.
+
+        Parameters
+        ----------
+        x : Tensor, shape (B, T, n_in)
+        h0 : None
+            Unused: a convolution keeps no state between calls.
+
+        Returns
+        -------
+        logits : Tensor, shape (B, T, H + 1, K)
+        state : None
+        """
         return self.stage_logits(x)[-1], None
 
 
