@@ -341,8 +341,10 @@ def _cmd_methods(args) -> int:
         tasks = "+".join(s.tasks)
         needs = f" [needs {', '.join(s.needs)}]" if s.needs else ""
         seeded = " [per seed]" if s.per_seed else ""  # runs once per --seeds entry
-        print(f"{s.name:<{width}}  {tasks:<16} {s.description}{needs}{seeded}")
+        named = "" if s.default else " [named only]"
+        print(f"{s.name:<{width}}  {tasks:<16} {s.description}{needs}{seeded}{named}")
     print("[per seed]: the fit depends on the random seed; `dvbench run --seeds 0,1,2` runs it once per seed")
+    print("[named only]: not in a run without --methods; name it to run it")
     print("conformal(NAME), temperature(NAME): NAME with calibrated 95 % regions / temperature-scaled states "
           "(docs/calibration.md)")
     return 0

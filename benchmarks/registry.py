@@ -63,6 +63,9 @@ class MethodSpec:
         The tasks it trains on, set by its name (``gru-kf@all``; see
         :mod:`benchmarks.pooling`); None: the run's (``--train-tasks``) or its
         ``method_params``.
+    default : bool, default True
+        Whether a run that names no ``--methods`` runs it; False for a method added
+        after the default run's time was set (named in ``--methods`` to run it).
     """
 
     name: str
@@ -73,6 +76,7 @@ class MethodSpec:
     seeded: bool | None = None
     inner: str | None = None
     train_tasks: object = None
+    default: bool = True
 
     @property
     def per_seed(self) -> bool:

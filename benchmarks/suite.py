@@ -161,7 +161,7 @@ class RunPlan:
 
 
 def resolve_methods(config: RunConfig, trials) -> list[str]:
-    """The methods to run: those asked for (checked against the data), or every one the data supports.
+    """The methods to run: those asked for (checked against the data), or every default one the data supports.
 
     Parameters
     ----------
@@ -183,7 +183,7 @@ def resolve_methods(config: RunConfig, trials) -> list[str]:
                 raise ConfigError(f"method {m!r} needs {' and '.join(lacking)}, which dataset "
                                   f"{trials.name!r} does not have")
         return list(dict.fromkeys(config.methods))
-    return [s.name for s in registry.all_specs() if not missing(s)]
+    return [s.name for s in registry.all_specs() if s.default and not missing(s)]
 
 
 def _load(config: RunConfig) -> TrialSet:

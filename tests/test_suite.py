@@ -186,7 +186,7 @@ def test_joblib_and_dask_run_the_same_jobs(small_config, tmp_path, fakes):
 
     serial, par, dask = tmp_path / "serial", tmp_path / "joblib", tmp_path / "dask"
     methods = ("fake-cv", "fake-prior", "fake-est")
-    assert run_cli(small_config, serial, methods=methods) == 0
+    assert run_cli(small_config, serial, "--jobs", "1", methods=methods) == 0  # --jobs defaults to the cores
     assert run_cli(small_config, par, "--jobs", "2", methods=methods) == 0
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address=None) as cluster:

@@ -99,7 +99,7 @@ register(MethodSpec(
     "hsmm's explicit-duration filter and forecast on Fusion-K's scaled likelihood plus the Gaussian HMM's "
     "emissions (recognition that does not flicker)",
     presets={name: {"hmm": HMMFilter(), "estimator": FusionKVE(modalities=("kinematics",), **est)}
-             for name, est in ESTIMATORS.items()}))
+             for name, est in ESTIMATORS.items()}, default=False))
 register(MethodSpec(
     "semi-markov-fusion-k", SemiMarkovPredictor,
     "explicit-duration semi-Markov chain from the state and time-in-state Fusion-K decodes causally",

@@ -52,8 +52,8 @@ TCN_QUICK = dict(hidden=32, levels=4, stages=2, epochs=5, patience=3, crop=400, 
 register(MethodSpec(
     "tcn-filter", TCNFilter,
     "causal multi-stage TCN (MS-TCN, forward-only) with its smoothing loss: the current state and 1..H rows ahead",
-    presets={"quick": dict(TCN_QUICK), "paper": {}}))
+    presets={"quick": dict(TCN_QUICK), "paper": {}}, default=False))
 register(MethodSpec(
     "tcn-hsmm", HybridHSMM,
     "hsmm's explicit-duration filter and forecast on tcn-filter's scaled likelihood plus the Gaussian HMM's emissions",
-    presets={"quick": dict(HYBRID), "paper": dict(HYBRID)}, inner="tcn-filter"))
+    presets={"quick": dict(HYBRID), "paper": dict(HYBRID)}, inner="tcn-filter", default=False))
