@@ -465,6 +465,16 @@ def test_links_and_images_exist(page):
         assert (path.parent / target).exists(), f"{path.name} links to {target}, which does not exist"
 
 
+ABSOLUTE = re.compile(r"(?<![\w.~-])/(?:work|tmp|home|root|Users|mnt|opt|var|srv)/[\w./-]*")
+
+
+@pytest.mark.parametrize("page", sorted(p.name for p in DOCS.glob("*.md")) + ["../README.md"])
+def test_commands_and_run_folders_are_written_as_a_user_types_them(page):
+    # a path of the machine a measurement was made on means nothing on the reader's
+    found = ABSOLUTE.findall((DOCS / page).resolve().read_text())
+    assert not found, f"{page}: absolute paths {sorted(set(found))}; write them relative (JIGSAWS/Suturing, runs/...)"
+
+
 if __name__ == "__main__":  # print what each block of a page prints now
     import tempfile
 
