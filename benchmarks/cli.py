@@ -552,7 +552,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="continue the study in --out, skipping finished jobs")
     u.add_argument("--device", help="torch device of the methods that have one: cpu, cuda, cuda:N, mps; checked "
                                     "against this machine's before anything runs (default cpu)")
-    u.add_argument("--jobs", type=int, help="parallel jobs on this machine (joblib workers; default 1)")
+    u.add_argument("--jobs", type=int, help="parallel jobs on this machine (joblib workers; default: its cores)")
     u.add_argument("--config", help="a TOML file of `dvbench run` options ([synthetic], [method_params.NAME]); "
                                     "the horizons are fixed at 0.5, 1 and 2 s (default: none)")
     uv = u.add_mutually_exclusive_group()

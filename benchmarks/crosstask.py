@@ -111,19 +111,24 @@ ROLES = (
     ("best Markov", STATE, ("markov",), True),
     ("best learned state", STATE, LEARNED, True),
     ("best recogniser", ESTIMATE, None, True),
+    ("least flicker", ESTIMATE, None, True),
 )
-"""The headline's rows: their kind of cell, the families they are chosen from, the direction."""
+"""The headline's rows: their kind of cell, the families they are chosen from, the direction.
+The recognisers' two rows: the best by frame accuracy, and the best by Edit score (the one
+whose recognised sequence flickers least)."""
 
 
-def _metric(kind: str) -> tuple[str, str | None]:
+def _metric(kind: str, role: str = "") -> tuple[str, str | None]:
+    if role == "least flicker":
+        return "edit", None
     return ("mae", AXIS_MEAN) if kind == TRAJECTORY else ("accuracy", None)
 
 
 def choose_rows(cells: list[dict], manifest: dict, methods: list[str]) -> dict:
     """``{role: method}`` of one task, each role of :data:`ROLES` that the run has, chosen at :data:`TEST_S`.
 
-    ``hold`` is the method named ``hold``; the recogniser is the best non-oracle
-    estimator of any family.
+    ``hold`` is the method named ``hold``; the recognisers are the best non-oracle
+    estimators of any family, by frame accuracy and by Edit.
 
     Parameters
     ----------
@@ -135,7 +140,7 @@ def choose_rows(cells: list[dict], manifest: dict, methods: list[str]) -> dict:
     """
     out = {}
     for role, kind, families, higher in ROLES:
-        metric, variable = _metric(kind)
+        metric, variable = _metric(kind, role)
         at = _at(cells, kind, metric, TEST_S if kind != ESTIMATE else 0.0, variable)
         if role == "hold":
             if "hold" in at:
@@ -172,7 +177,7 @@ def headline_records(per_task: dict) -> list[dict]:
             if method is None:
                 continue
             if kind == ESTIMATE:
-                wanted = [("accuracy", 0.0), ("edit", 0.0)]
+                wanted = [("accuracy", 0.0), ("edit", 0.0), ("f1_50", 0.0)]
             else:
                 wanted = [(_metric(kind)[0], s) for s in HEADLINE_S]
             for metric, s in wanted:
@@ -246,8 +251,8 @@ def paired_tests(per_task: dict) -> list[dict]:
 
 
 def _cell_text(r: dict) -> str:
-    # accuracy is a fraction in metrics.csv, Edit already in %
-    scale, d = {"accuracy": (100.0, 1), "edit": (1.0, 1)}.get(r["metric"], (1.0, 3))
+    # accuracy is a fraction in metrics.csv, Edit and F1 already in %
+    scale, d = {"accuracy": (100.0, 1), "edit": (1.0, 1), "f1_50": (1.0, 1)}.get(r["metric"], (1.0, 3))
     text = f"{scale * r['mean']:.{d}f}"
     if math.isfinite(r["ci_low"]):
         text += f" [{scale * r['ci_low']:.{d}f}, {scale * r['ci_high']:.{d}f}]"
@@ -271,19 +276,21 @@ def headline_markdown(records: list[dict], tests: list[dict]) -> str:
     lines = [f"## {len(tasks)} tasks: the headline", "",
              "Trajectory rows: MAE in mm (mean over x1..z2), mean over the task's users [95 % bootstrap CI], "
              "in brackets the mean over users of the ratio to `hold`. State rows: accuracy in %. The "
-             "recogniser: current-frame accuracy and Edit in %. Each row is the best non-oracle member of "
-             f"its family at {TEST_S:g} s on that task (the bold row of the task's tables).", ""]
+             "recognisers: current-frame accuracy, Edit and F1@50 in %, the best by accuracy and the best by "
+             "Edit (the least flicker). Each row is the best non-oracle member of its family at "
+             f"{TEST_S:g} s on that task (the bold row of the task's tables).", ""]
     for title, roles, cols in (("Trajectories", ("hold", "best filter", "best learned"),
                                 [("mae", s) for s in HEADLINE_S]),
                                ("States", ("best Markov", "best learned state"),
                                 [("accuracy", s) for s in HEADLINE_S]),
-                               ("Recognition", ("best recogniser",), [("accuracy", 0.0), ("edit", 0.0)])):
+                               ("Recognition", ("best recogniser", "least flicker"),
+                                [("accuracy", 0.0), ("edit", 0.0), ("f1_50", 0.0)])):
         present = [(t, role) for t in tasks for role in roles
                    if any((t, role, m, s) in by for m, s in cols)]
         if not present:
             continue
-        heads = [f"{'Edit' if m == 'edit' else ('accuracy' if m == 'accuracy' else 'MAE')}"
-                 f"{'' if s == 0.0 else f' {s:g} s'}" for m, s in cols]
+        names = {"edit": "Edit", "f1_50": "F1@50", "accuracy": "accuracy", "mae": "MAE"}
+        heads = [f"{names[m]}{'' if s == 0.0 else f' {s:g} s'}" for m, s in cols]
         lines += [f"### {title}", "", "| task | row | method | " + " | ".join(heads) + " |",
                   "|---|---|---|" + "---|" * len(cols)]
         for t, role in present:

@@ -28,7 +28,7 @@ from pathlib import Path
 
 from .config import ConfigError, RunConfig
 from .datasets import DatasetSpecError, load_tasks, task_selection
-from .results import SEED_COLUMN, TASKS_DIR, atomic_write_text, metrics_csv_text, read_metrics
+from .results import SEED_COLUMN, TASKS_DIR, atomic_write_text, check_resume, metrics_csv_text, read_metrics
 
 log = logging.getLogger("dvbench")
 
@@ -128,18 +128,8 @@ def plan_tasks(config: RunConfig, progress: bool = True, verbose: bool = True, m
         except ConfigError as e:
             raise ConfigError(f"task {task}: {e}") from None
     resume_key = {"tasks": list(tasks), **{t: p.resume_key for t, p in plans.items()}}
-    if _holds_run(out) or (out / "tasks").is_dir():
-        if not config.resume:
-            raise ConfigError(f"{out} already holds a run; pass --resume to continue it, or choose another --out")
-        man = out / "manifest.json"
-        if man.exists():
-            try:
-                old = json.loads(man.read_text()).get("resume_key", {})
-            except (OSError, ValueError) as e:
-                raise ConfigError(f"cannot read {man}: {e}") from None
-            if old.get("tasks") != resume_key["tasks"]:
-                raise ConfigError(f"{out} holds a different run (it differs in tasks); resume with the same "
-                                  "options, or choose another --out")
+    if _holds_run(out) or (out / TASKS_DIR).is_dir():
+        check_resume(out, resume_key, resume=config.resume)
     return TasksPlan(config, root, out, plans, resume_key)
 
 

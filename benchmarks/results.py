@@ -201,3 +201,48 @@ def sample_path(out: Path, manifest: dict, method: str, fold: str) -> Path:
     """
     seed = (manifest.get("method_info", {}).get(method, {}).get("seeds") or [None])[0]
     return job_paths(Path(out), method, fold, seed)["sample"]
+
+
+def check_resume(out: Path, key: dict, *, resume: bool, what: str = "run", meta: str = "manifest.json",
+                 field: str = "resume_key") -> None:
+    """The one check of a results folder that already holds work: continue it only as the same work.
+
+    Parameters
+    ----------
+    out : Path
+        A folder that holds a run or a study.
+    key : dict
+        What the new work must agree on with the recorded one.
+    resume : bool
+        ``--resume`` was given.
+    what : str
+        "run" or "study", in the messages.
+    meta : str
+        The file in ``out`` that records the key (none yet: any key agrees).
+    field : str
+        The key's field in that file.
+
+    Raises
+    ------
+    ConfigError
+        Without ``resume``; the record cannot be read; or it differs (the message names
+        the fields).
+    """
+    import json
+
+    from .errors import ConfigError
+
+    if not resume:
+        raise ConfigError(f"{out} already holds a {what}; pass --resume to continue it, or choose another --out")
+    path = out / meta
+    if not path.exists():
+        return
+    try:
+        old = json.loads(path.read_text()).get(field, {})
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"cannot read {path}: {e}") from None
+    diff = sorted(k for k in set(old) | set(key) if old.get(k) != key.get(k))
+    if diff:
+        raise ConfigError(f"{out} holds a different {what} (it differs in {', '.join(diff)}); resume with the "
+                          "same options, or choose another --out")
+

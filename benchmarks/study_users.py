@@ -43,7 +43,7 @@ from . import registry
 from .config import ConfigError, RunConfig
 from .figures import _colours, _legend_below, _save
 from .jobs import FoldData, Job, job_name, run_job
-from .results import atomic_write_text, clean_partial, safe_name
+from .results import atomic_write_text, check_resume, clean_partial, safe_name
 from .stats import AXIS_MEAN, seed_values
 from .suite import JobProgress, _default_out, _load, _suite_params, louo_folds, resolve_methods
 
@@ -184,19 +184,8 @@ def _out_dir(config: RunConfig, key: dict) -> Path:
     out = Path(config.out) if config.out else _default_out(f"users-{config.preset}")
     if (out / "manifest.json").exists():
         raise ConfigError(f"{out} holds a `dvbench run`, not a study; choose another --out")
-    meta = out / "study.json"
-    if meta.exists() or (out / "jobs").is_dir():
-        if not config.resume:
-            raise ConfigError(f"{out} already holds a study; pass --resume to continue it, "
-                              "or choose another --out")
-        try:
-            old = json.loads(meta.read_text()).get("key", {}) if meta.exists() else key
-        except (OSError, ValueError) as e:
-            raise ConfigError(f"cannot read {meta}: {e}") from None
-        diff = sorted(k for k in set(old) | set(key) if old.get(k) != key.get(k))
-        if diff:
-            raise ConfigError(f"{out} holds a different study (it differs in {', '.join(diff)}); "
-                              "resume with the same options, or choose another --out")
+    if (out / "study.json").exists() or (out / "jobs").is_dir():
+        check_resume(out, key, resume=config.resume, what="study", meta="study.json", field="key")
     return out
 
 

@@ -61,7 +61,7 @@ from .jobs import FoldData, Job, JobResult
 from .pooling import SAME, UNSEEN, candidates, check_pooling, check_train_tasks
 from .pooling import label as pooling_label
 from .report import write_report
-from .results import (atomic_write_bytes, atomic_write_text, clean_partial, collect_rows, job_paths,
+from .results import (atomic_write_bytes, atomic_write_text, check_resume, clean_partial, collect_rows, job_paths,
                       metrics_csv_text, sort_key)
 
 log = logging.getLogger("dvbench")
@@ -469,19 +469,7 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
 
     out = Path(config.out) if config.out else _default_out(config.preset)
     if _holds_run(out):
-        if not config.resume:
-            raise ConfigError(f"{out} already holds a run; pass --resume to continue it, "
-                              "or choose another --out")
-        man = out / "manifest.json"
-        if man.exists():
-            try:
-                old = json.loads(man.read_text()).get("resume_key", {})
-            except (OSError, ValueError) as e:
-                raise ConfigError(f"cannot read {man}: {e}") from None
-            diff = sorted(k for k in set(old) | set(resume_key) if old.get(k) != resume_key.get(k))
-            if diff:
-                raise ConfigError(f"{out} holds a different run (it differs in {', '.join(diff)}); "
-                                  "resume with the same options, or choose another --out")
+        check_resume(out, resume_key, resume=config.resume)
     cache_dir = Path(config.cache_dir) if config.cache_dir else out / "cache"
     return RunPlan(config, trials, methods, folds, jobs, out, cache_dir, info, resume_key, progress,
                    fold_others, skipped, task, fold_valid_others)

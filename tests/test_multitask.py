@@ -327,7 +327,9 @@ def _task_cells(scale):
              + _cells(STATE, "accuracy", "state", secs, acc(0.6), "hsmm")
              + _cells(STATE, "accuracy", "state", secs, acc(0.7), "gru-c")
              + _cells(ESTIMATE, "accuracy", "state", (0.0,), {0.0: {u: 0.8 for u in users}}, "hsmm-filter")
-             + _cells(ESTIMATE, "edit", "state", (0.0,), {0.0: {u: 70.0 for u in users}}, "hsmm-filter"))
+             + _cells(ESTIMATE, "edit", "state", (0.0,), {0.0: {u: 70.0 for u in users}}, "hsmm-filter")
+             + _cells(ESTIMATE, "accuracy", "state", (0.0,), {0.0: {u: 0.85 for u in users}}, "gru-c")
+             + _cells(ESTIMATE, "edit", "state", (0.0,), {0.0: {u: 40.0 for u in users}}, "gru-c"))
     factories = {"hold": "dvbase.reference.Hold", "kf-a": "dvbase.kalman.K", "kf-b": "dvbase.kalman.K",
                  "gru-c": "davincinet.gru.G", "oracle-d": "dvbase.reference.O", "hsmm": "dvbase.markov.H",
                  "hsmm-filter": "dvbase.markov.H"}
@@ -341,7 +343,8 @@ def test_the_cross_task_headline_names_each_familys_best_and_pairs_every_user_of
     per_task = {"Alpha": _task_cells(1.0), "Beta": _task_cells(3.0)}
     rows = choose_rows(*per_task["Alpha"])
     assert rows == {"hold": "hold", "best filter": "kf-a", "best learned": "gru-c", "best Markov": "hsmm",
-                    "best learned state": "gru-c", "best recogniser": "hsmm-filter"}  # never the oracle
+                    "best learned state": "gru-c", "best recogniser": "gru-c",
+                    "least flicker": "hsmm-filter"}  # never the oracle
     records = headline_records(per_task)
     learned = [r for r in records if r["role"] == "best learned"]
     assert len(learned) == 6 and all(abs(r["ratio_to_hold"] - 0.8) < 1e-12 for r in learned)
@@ -353,7 +356,8 @@ def test_the_cross_task_headline_names_each_familys_best_and_pairs_every_user_of
     assert abs(traj["p"] - 2 / 2 ** 6) < 1e-12  # the exact two-sided p when all six agree
     assert state["n"] == 6 and state["wins"] == 6
     md = headline_markdown(records, [traj, state])
-    assert "| Beta | best filter | `kf-a` |" in md and "| Alpha | best recogniser | `hsmm-filter` | 80.0" in md
+    assert "| Beta | best filter | `kf-a` |" in md and "| Alpha | best recogniser | `gru-c` | 85.0" in md
+    assert "| Alpha | least flicker | `hsmm-filter` | 80.0 [80.0, 80.0] | 70.0" in md
 
 
 def test_the_study_of_tasks_trains_each_method_three_ways(tasks_root, tmp_path, capsys):

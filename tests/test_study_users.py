@@ -89,7 +89,7 @@ def test_the_fit_sees_only_its_subset(config_file, tmp_path, monkeypatch):
 
     run_job = su.run_job
     monkeypatch.setattr(su, "run_job", spy)
-    config = resolve_config({"methods": ["hold"], "out": str(tmp_path / "s")}, config_file)
+    config = resolve_config({"methods": ["hold"], "out": str(tmp_path / "s"), "jobs": 1}, config_file)  # in-process
     out, failed = su.execute_study(su.plan_study(config, progress=False))
     assert not failed and len(seen) == 4 * 2  # 4 folds x n = 1, 2
     for fold, train, valid, test in seen:
