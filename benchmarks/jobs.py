@@ -419,7 +419,7 @@ def training_curves(pred) -> list:
     return [h.to_dict() for h in hists if hasattr(h, "to_dict")]
 
 
-CHOICES = ("angles_", "positions_")
+CHOICES = ("angles_", "positions_", "sources_")
 """Fitted attributes that hold an input option chosen on the validation user among candidates."""
 
 

@@ -54,6 +54,7 @@ from .inputs import InputLayout, Standardizer, check_finite, expand_angles
 from .training import fit_module, limit_threads, seed_torch, split_seed
 
 POSITIONS = ("relative", "absolute", "none")
+SOURCES = ("decoder", "persist")
 
 
 def row_inputs(kinematics: np.ndarray, rel_positions: np.ndarray, kinematic_names, rate_hz: float,
@@ -225,6 +226,12 @@ class RNNFilter(StateEstimator):
     refit : bool, default True
         After the epoch choice, train again on the training and validation users
         together for the chosen number of epochs (see :meth:`fit`).
+    sources : {"decoder", "persist"} or tuple of them, default "decoder"
+        Where the state forecast ``h`` rows ahead comes from: the future head ``h``
+        (``"decoder"``), or the current belief persisted (``"persist"``, head 0).
+        A tuple lists candidates, chosen per step on the validation user by the
+        accuracy of the net whose epoch it chose (before the refit), so that a step
+        where the history's belief beats the decoder keeps it (``sources_``).
     random_state : int, default 0
     progress : bool, default False
 
@@ -245,6 +252,11 @@ class RNNFilter(StateEstimator):
         candidate).
     refit_history_ : FitHistory or None
         The refit on every training user (``refit``), else None.
+    sources_ : tuple of str
+        The source of each forecast step 1..H (:attr:`sources`).
+    source_scores_ : dict of str to ndarray
+        Each candidate source's validation accuracy per step, shape (H,) (empty
+        without a choice).
     """
 
     seeded = True  # initialisation, crops, augmentation and dropout come from random_state
@@ -254,14 +266,14 @@ class RNNFilter(StateEstimator):
                  epochs: int = 80, patience: int = 12, lr: float = 3e-3, weight_decay: float = 1e-4,
                  rotate_deg: float = 15.0, time_jitter: float = 0.1, input_noise: float = 0.05, angles: str = "sincos",
                  positions=("absolute", "relative"), select_s: float = 1.0, refit: bool = True,
-                 random_state: int = 0, progress: bool = False):
+                 sources="decoder", random_state: int = 0, progress: bool = False):
         self.hidden, self.layers, self.dropout, self.horizon = hidden, layers, dropout, horizon
         self.future_weight, self.crop, self.crops_per_trial = future_weight, crop, crops_per_trial
         self.batch_size = batch_size
         self.epochs, self.patience, self.lr, self.weight_decay = epochs, patience, lr, weight_decay
         self.rotate_deg, self.time_jitter, self.input_noise = rotate_deg, time_jitter, input_noise
         self.angles, self.positions, self.select_s, self.refit = angles, positions, select_s, refit
-        self.random_state, self.progress = random_state, progress
+        self.sources, self.random_state, self.progress = sources, random_state, progress
 
     @property
     def tasks(self) -> tuple:
@@ -273,6 +285,7 @@ class RNNFilter(StateEstimator):
 
     def _check_params(self):
         self._position_choices()  # a bad candidate is an error before anything trains
+        self._source_choices()
         what = type(self).__name__
         for name in self._whole:
             v = getattr(self, name)
@@ -284,6 +297,9 @@ class RNNFilter(StateEstimator):
             raise ValueError(f"{what}: time_jitter must be in [0, 1), got {self.time_jitter!r}")
         if not self.rotate_deg >= 0 or not self.input_noise >= 0:
             raise ValueError(f"{what}: rotate_deg and input_noise must be >= 0")
+
+    def _source_choices(self) -> tuple:
+        return candidates(self.sources, SOURCES, f"{type(self).__name__}: sources")
 
     def _position_choices(self) -> tuple:
         return candidates(self.positions, POSITIONS, f"{type(self).__name__}: positions")
@@ -370,6 +386,7 @@ class RNNFilter(StateEstimator):
                     continue  # ties keep the earlier candidate
             best = (self.position_scores_.get(positions), positions, self.scaler_, net, history)
         _, self.positions_, self.scaler_, net, self.history_ = best
+        self._choose_sources(net, valid if has_valid else None)
         self.refit_history_ = None
         if self.refit and has_valid:
             net, self.refit_history_ = self._train(everything, None, max(self.history_.best_epoch, 1))
@@ -386,6 +403,30 @@ class RNNFilter(StateEstimator):
     def _loss(self, net: nn.Module, X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
         """The training loss of a batch: inputs (B, T, n_in), labels (B, T, H + 1)."""
         return heads_loss(net(X)[0], Y, self.future_weight)
+
+    def _choose_sources(self, net: nn.Module, valid: TrialSet | None) -> None:
+        """``sources_`` per forecast step: the candidate with the best accuracy on ``valid`` (ties: the first)."""
+        choices, H = self._source_choices(), int(self.horizon)
+        self.sources_, self.source_scores_ = (choices[0],) * H, {}
+        if len(choices) < 2 or valid is None or H == 0:
+            return
+        net64 = float64_copy(net)
+        hits = {s: np.zeros(H) for s in choices}
+        counts = np.zeros(H)
+        for trial in valid:
+            x = torch.as_tensor(self._trial_inputs(trial), dtype=torch.float64)[None]
+            with torch.no_grad():
+                pred = net64(x)[0][0].argmax(dim=-1).numpy()  # (T, H + 1)
+            labels = shifted_labels(trial.states, H)  # (T, H + 1)
+            for h in range(1, H + 1):
+                lab = labels[:, h]
+                ok = lab != UNLABELED
+                counts[h - 1] += ok.sum()
+                for s in choices:
+                    hits[s][h - 1] += np.sum((pred[:, h] if s == "decoder" else pred[:, 0])[ok] == lab[ok])
+        self.source_scores_ = {s: hits[s] / np.maximum(counts, 1) for s in choices}
+        self.sources_ = tuple(max(choices, key=lambda s: (self.source_scores_[s][h], -choices.index(s)))
+                              for h in range(H))
 
     def _train(self, train: TrialSet, valid: TrialSet | None, epochs: int):
         """A net trained on ``train`` for at most ``epochs`` (early-stopped on ``valid``), and its FitHistory."""
@@ -486,8 +527,10 @@ class RNNFilter(StateEstimator):
         if horizon > int(self.horizon):
             raise ValueError(f"RNNFilter was trained with {self.horizon} future heads; asked for {horizon} steps")
         probs = np.empty((len(windows), horizon, len(self.state_names_)))
+        sources = getattr(self, "sources_", ("decoder",) * int(self.horizon))  # a fit from before the option
+        heads = np.array([h if sources[h - 1] == "decoder" else 0 for h in range(1, horizon + 1)])
         for sel, past in windows.by_trial():
-            probs[sel] = self.trial_probs(past)[windows.t[sel], 1:horizon + 1]
+            probs[sel] = self.trial_probs(past)[windows.t[sel]][:, heads]
         return StateForecast(probs, self.state_names_)
 
 

@@ -132,6 +132,9 @@ class TCNFilter(RNNFilter):
     crop : int, default 1200
         Rows per training crop (longer than a stage's reach, so a crop trains the
         far context too).
+    sources : tuple, default ("decoder", "persist")
+        Candidates for each forecast step's source, chosen on the validation user
+        (:class:`~davincinet.recognizer.RNNFilter`'s ``sources``).
     horizon, future_weight, crops_per_trial, batch_size, epochs, patience, lr, weight_decay, rotate_deg, \
 time_jitter, input_noise, angles, positions, select_s, refit, random_state, progress
         As for :class:`~davincinet.recognizer.RNNFilter`.
@@ -155,14 +158,14 @@ time_jitter, input_noise, angles, positions, select_s, refit, random_state, prog
                  epochs: int = 80, patience: int = 12, lr: float = 3e-3, weight_decay: float = 1e-4,
                  rotate_deg: float = 15.0, time_jitter: float = 0.1, input_noise: float = 0.05, angles: str = "sincos",
                  positions=("absolute", "relative"), select_s: float = 1.0, refit: bool = True,
-                 random_state: int = 0, progress: bool = False):
+                 sources=("decoder", "persist"), random_state: int = 0, progress: bool = False):
         self.hidden, self.levels, self.stages, self.kernel_size = hidden, levels, stages, kernel_size
         self.smooth_weight, self.smooth_tau, self.dropout, self.horizon = smooth_weight, smooth_tau, dropout, horizon
         self.future_weight, self.crop, self.crops_per_trial = future_weight, crop, crops_per_trial
         self.batch_size, self.epochs, self.patience, self.lr = batch_size, epochs, patience, lr
         self.weight_decay, self.rotate_deg, self.time_jitter = weight_decay, rotate_deg, time_jitter
         self.input_noise, self.angles, self.positions, self.select_s = input_noise, angles, positions, select_s
-        self.refit, self.random_state, self.progress = refit, random_state, progress
+        self.refit, self.sources, self.random_state, self.progress = refit, sources, random_state, progress
 
     _whole = ("hidden", "levels", "stages", "kernel_size", "crop", "crops_per_trial", "batch_size")
 

@@ -100,3 +100,25 @@ def test_bad_input(data):
         TCNFilter(**dict(TINY, smooth_weight=-1.0)).fit(train, valid)
     with pytest.raises(ValueError, match="TCNFilter: positions"):
         TCNFilter(**dict(TINY, positions="camera")).fit(train, valid)
+
+
+def test_each_forecast_step_takes_the_source_the_validation_user_chose(fitted, data):
+    _, valid, test = data
+    assert fitted.sources == ("decoder", "persist") and len(fitted.sources_) == fitted.horizon
+    for h, s in enumerate(fitted.sources_):  # the better validation accuracy, the decoder on a tie
+        scores = fitted.source_scores_
+        assert s == ("persist" if scores["persist"][h] > scores["decoder"][h] else "decoder")
+    w = make_windows(test, t_obs=10, horizon=5)
+    fc = fitted.predict_states(w, 5).probs
+    for sel, past in w.by_trial():
+        p = fitted.trial_probs(past)[w.t[sel]]
+        for h, s in enumerate(fitted.sources_):
+            np.testing.assert_allclose(fc[sel, h], p[:, 0 if s == "persist" else h + 1], atol=1e-12)
+
+
+def test_one_source_is_no_choice(data):
+    train, valid, _ = data
+    m = TCNFilter(**dict(TINY, sources="decoder")).fit(train, valid)
+    assert m.sources_ == ("decoder",) * 5 and m.source_scores_ == {}
+    with pytest.raises(ValueError, match="TCNFilter: sources"):
+        TCNFilter(**dict(TINY, sources=("decoder", "oracle"))).fit(train, valid)
