@@ -52,7 +52,9 @@ TCN_QUICK = dict(hidden=32, levels=4, stages=2, epochs=5, patience=3, crop=400, 
 register(MethodSpec(
     "tcn-filter", TCNFilter,
     "causal multi-stage TCN (MS-TCN, forward-only) with its smoothing loss: the current state and 1..H rows ahead",
-    presets={"quick": dict(TCN_QUICK), "paper": {}}, default=False))
+    # paper: the recorded positions a priori (Fusion-K kept them in 16 of 18 fits on Suturing) and 40 epochs,
+    # which halves the fit against choosing the positions too
+    presets={"quick": dict(TCN_QUICK), "paper": dict(positions="absolute", epochs=40, patience=8)}, default=False))
 register(MethodSpec(
     "tcn-hsmm", HybridHSMM,
     "hsmm's explicit-duration filter and forecast on tcn-filter's scaled likelihood plus the Gaussian HMM's emissions",
