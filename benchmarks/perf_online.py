@@ -5,11 +5,12 @@ method's ``paper`` architecture (latency depends on the layer sizes, not on how
 long the model trained), then streams a held-out synthetic trial through
 :class:`davincinet.online.OnlinePredictor` (the whole-history recogniser
 ``rnn-filter``: :class:`davincinet.recognizer.RecognizerStream`, one GRU step per
-row) and times every tick that makes a forecast (``time.perf_counter``; frames are
+row; ``tcn-filter``: :class:`davincinet.tcn_filter.TCNFilterStream`, one column of every
+causal convolution per row) and times every tick that makes a forecast (``time.perf_counter``; frames are
 rendered before the clock starts, so decoding is not counted). It prints the median and the 99th percentile per
 method and dtype, next to the issue's targets (p99 < 10 ms for davincinet-kin,
 < 50 ms for the full model with the small backbone; 100 ms is the real-time budget
-at 10 Hz).
+at 10 Hz; p99 < 5 ms for tcn-filter).
 
 ::
 
@@ -26,7 +27,7 @@ import time
 
 import numpy as np
 
-TARGETS_MS = {"davincinet-kin": 10.0, "davincinet": 50.0}
+TARGETS_MS = {"davincinet-kin": 10.0, "davincinet": 50.0, "tcn-filter": 5.0}
 
 
 def _fit_small(method: str, seed: int, backbone: str = "small-cnn"):
@@ -143,7 +144,7 @@ def measure(method: str, ticks: int = 300, dtype: str = "float64", seed: int = 0
 
     from . import registry
 
-    if registry.get(method).factory is RNNFilter:
+    if issubclass(registry.get(method).factory, RNNFilter):  # rnn-filter, tcn-filter
         return _measure_recognizer(method, ticks, dtype, seed)
     pred, trial = _fit_small(method, seed, backbone)
     online = OnlinePredictor(pred, dtype=dtype)
@@ -154,8 +155,14 @@ def measure(method: str, ticks: int = 300, dtype: str = "float64", seed: int = 0
 
 
 def _measure_recognizer(method: str, ticks: int, dtype: str, seed: int) -> dict:
-    """:func:`measure` of a whole-history recogniser: one :class:`RecognizerStream` step per row."""
+    """:func:`measure` of a whole-history recogniser: one stream step per row.
+
+    ``rnn-filter``: :class:`~davincinet.recognizer.RecognizerStream` (one GRU step);
+    ``tcn-filter``: :class:`~davincinet.tcn_filter.TCNFilterStream` (one column of every
+    convolution).
+    """
     from davincinet.recognizer import RecognizerStream
+    from davincinet.tcn_filter import TCNFilter, TCNFilterStream
     from davincinet.training import limit_threads
     from dvbase.data.synthetic import make_synthetic
 
@@ -166,7 +173,7 @@ def _measure_recognizer(method: str, ticks: int, dtype: str, seed: int) -> dict:
     users = data.users()
     pred = registry.get(method).make("paper", epochs=1, random_state=seed).fit(data.select(users=users[:2]))
     trial = data.select(users=users[2])[0]
-    stream_ = RecognizerStream(pred, dtype)
+    stream_ = (TCNFilterStream if isinstance(pred, TCNFilter) else RecognizerStream)(pred, dtype)
     times = []
     for t in range(min(int(ticks) + WARMUP_TICKS, len(trial))):
         t0 = time.perf_counter()

@@ -162,9 +162,15 @@ def study_records(per_task: dict) -> list[dict]:
         Keys ``task, method, mode, kind, metric, horizon_s, mean, ci_low, ci_high,
         ratio_to_hold``: trajectory MAE (mean over x1..z2) and its per-user ratio to
         ``hold``; state accuracy; current-frame recognition accuracy (horizon 0).
+        An ``unseen`` state row only on a task where the state-only methods got theirs
+        (:func:`study_methods`): elsewhere the other tasks lack most of its gestures,
+        and a trajectory method's state head trained there says nothing.
     """
     records = []
-    for task, (cells, _, methods) in per_task.items():
+    for task, (cells, manifest, methods) in per_task.items():
+        info = manifest.get("method_info", {})
+        transfers = any(n.endswith("@unseen") and TRAJECTORY not in info.get(n, {}).get("tasks", [TRAJECTORY])
+                        for n in methods)
         for kind, metric, seconds in ((TRAJECTORY, "mae", STUDY_S), (STATE, "accuracy", STUDY_S),
                                       (ESTIMATE, "accuracy", (0.0,))):
             for s in seconds:
@@ -175,6 +181,8 @@ def study_records(per_task: dict) -> list[dict]:
                     if c is None or c.get("oracle"):
                         continue
                     base, mode = _split(name)
+                    if kind != TRAJECTORY and mode == "unseen" and not transfers:
+                        continue
                     records.append({"task": task, "method": base, "mode": mode, "kind": kind, "metric": metric,
                                     "horizon_s": float(c["horizon_s"]), "mean": float(c["mean"]),
                                     "ci_low": float(c["ci_low"]), "ci_high": float(c["ci_high"]),

@@ -216,6 +216,8 @@ class TCNFilterStream:
     ----------
     recognizer : TCNFilter
         Fitted.
+    dtype : {"float64", "float32"}, default "float64"
+        float64 equals the batch beliefs to rounding; float32 runs the training copy.
 
     Attributes
     ----------
@@ -223,12 +225,15 @@ class TCNFilterStream:
         Rows read since :meth:`reset`.
     """
 
-    def __init__(self, recognizer: TCNFilter):
+    def __init__(self, recognizer: TCNFilter, dtype: str = "float64"):
         from sklearn.utils.validation import check_is_fitted
 
         check_is_fitted(recognizer, "net_")
-        self.recognizer = recognizer
-        self.net = recognizer._inference_net()
+        if dtype not in ("float64", "float32"):
+            raise ValueError(f"TCNFilterStream: dtype must be 'float64' or 'float32', got {dtype!r}")
+        self.recognizer, self.dtype = recognizer, dtype
+        self.net = recognizer._inference_net() if dtype == "float64" else recognizer.net_.eval()
+        self._torch_dtype = torch.float64 if dtype == "float64" else torch.float32
         self.streams = [TCNStream(stage) for stage in self.net.stages]
         self.reset()
 
@@ -262,7 +267,7 @@ class TCNFilterStream:
         if self._first is None:
             self._first = pos[0].copy()
         rel = pos - self._first
-        u = torch.as_tensor(rec.scaler_(rec._raw(kin, rel, self._first, self._prev))[0], dtype=torch.float64)
+        u = torch.as_tensor(rec.scaler_(rec._raw(kin, rel, self._first, self._prev))[0], dtype=self._torch_dtype)
         H1, K = self.net.horizon + 1, self.net.K
         with torch.no_grad():
             for stream in self.streams:
@@ -270,7 +275,7 @@ class TCNFilterStream:
                 u = probs.reshape(-1)
         self._prev = rel[0]
         self.t += 1
-        return probs.numpy()
+        return probs.double().numpy()
 
     def run(self, trial):
         """Stream every row of a trial from a reset; the beliefs over the current state, shape (T, K)."""

@@ -66,6 +66,9 @@ def test_stream_equals_batch_on_every_row(fitted, data):
     np.testing.assert_allclose(steps, batch, atol=1e-9)  # the belief now and every future head
     np.testing.assert_allclose(stream.run(trial), fitted.filter_trial(trial), atol=1e-9)
     assert stream.t == len(trial)
+    np.testing.assert_allclose(TCNFilterStream(fitted, "float32").run(trial), fitted.filter_trial(trial), atol=1e-4)
+    with pytest.raises(ValueError, match="dtype"):
+        TCNFilterStream(fitted, "float16")
 
 
 def test_a_trial_shorter_than_the_receptive_field_is_recognised_from_its_first_row(fitted, data):
