@@ -91,12 +91,27 @@ def _at(cells: list[dict], task: str, metric: str, seconds: float, variable: str
     return out
 
 
-def _best(at: dict, manifest: dict, methods: list[str], families, higher: bool) -> str | None:
-    """The non-oracle method of ``families`` with the best mean in ``at`` (ties: table order)."""
+def is_learned(manifest: dict, method: str) -> bool:
+    """Whether a method learns: of a learned family, or trained once per seed (a Markov chain on
+    Fusion-K's beliefs, ``semi-markov-fusion-k``, is; ``hsmm`` is not)."""
+    return _family(manifest, method) in LEARNED or "seeds" in manifest.get("method_info", {}).get(method, {})
+
+
+def _best(at: dict, manifest: dict, methods: list[str], families, higher: bool, learned=None) -> str | None:
+    """The non-oracle method of ``families`` with the best mean in ``at`` (ties: table order).
+
+    ``learned``: True keeps learned methods only (:func:`is_learned`; any family), False
+    classical ones only (of ``families``), None any of ``families``.
+    """
     best = None
     for m in methods:
         c = at.get(m)
-        if c is None or c.get("oracle") or not math.isfinite(c["mean"]) or _family(manifest, m) not in families:
+        if c is None or c.get("oracle") or not math.isfinite(c["mean"]):
+            continue
+        if learned is True and not is_learned(manifest, m):
+            continue
+        if learned is not True and (_family(manifest, m) not in families
+                                    or (learned is False and is_learned(manifest, m))):
             continue
         if best is None or (c["mean"] > at[best]["mean"] if higher else c["mean"] < at[best]["mean"]):
             best = m
@@ -104,16 +119,18 @@ def _best(at: dict, manifest: dict, methods: list[str], families, higher: bool) 
 
 
 ROLES = (
-    # (role, kind, families or None for any, higher is better)
-    ("hold", TRAJECTORY, None, False),
-    ("best filter", TRAJECTORY, ("kalman",), False),
-    ("best learned", TRAJECTORY, LEARNED, False),
-    ("best Markov", STATE, ("markov",), True),
-    ("best learned state", STATE, LEARNED, True),
-    ("best recogniser", ESTIMATE, None, True),
-    ("least flicker", ESTIMATE, None, True),
+    # (role, kind, families or None for any, higher is better, learned: True / False / None for either)
+    ("hold", TRAJECTORY, None, False, None),
+    ("best filter", TRAJECTORY, ("kalman",), False, False),
+    ("best learned", TRAJECTORY, LEARNED, False, True),
+    ("best Markov", STATE, ("markov",), True, False),
+    ("best learned state", STATE, LEARNED, True, True),
+    ("best recogniser", ESTIMATE, None, True, None),
+    ("least flicker", ESTIMATE, None, True, None),
 )
-"""The headline's rows: their kind of cell, the families they are chosen from, the direction.
+"""The headline's rows: their kind of cell, the families they are chosen from, the direction,
+and whether they learn (:func:`is_learned`: the Markov row is a classical model, fitted once;
+a Markov chain on a learned recogniser counts as learned).
 The recognisers' two rows: the best by frame accuracy, and the best by Edit score (the one
 whose recognised sequence flickers least)."""
 
@@ -139,7 +156,7 @@ def choose_rows(cells: list[dict], manifest: dict, methods: list[str]) -> dict:
         In table order (ties go to the first).
     """
     out = {}
-    for role, kind, families, higher in ROLES:
+    for role, kind, families, higher, learned in ROLES:
         metric, variable = _metric(kind, role)
         at = _at(cells, kind, metric, TEST_S if kind != ESTIMATE else 0.0, variable)
         if role == "hold":
@@ -147,7 +164,7 @@ def choose_rows(cells: list[dict], manifest: dict, methods: list[str]) -> dict:
                 out[role] = "hold"
             continue
         fams = families or {_family(manifest, m) for m in methods}
-        best = _best(at, manifest, methods, fams, higher)
+        best = _best(at, manifest, methods, fams, higher, learned)
         if best:
             out[role] = best
     return out
@@ -172,7 +189,7 @@ def headline_records(per_task: dict) -> list[dict]:
     for task, (cells, manifest, methods) in per_task.items():
         rows = choose_rows(cells, manifest, methods)
         hold = {s: _at(cells, TRAJECTORY, "mae", s, AXIS_MEAN).get("hold") for s in HEADLINE_S}
-        for role, kind, _, _ in ROLES:
+        for role, kind, *_ in ROLES:
             method = rows.get(role)
             if method is None:
                 continue

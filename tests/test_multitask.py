@@ -326,14 +326,16 @@ def _task_cells(scale):
              + _cells(TRAJECTORY, "mae", "xyz", secs, traj(1.0), "oracle-d", oracle=True)
              + _cells(STATE, "accuracy", "state", secs, acc(0.6), "hsmm")
              + _cells(STATE, "accuracy", "state", secs, acc(0.7), "gru-c")
+             + _cells(STATE, "accuracy", "state", secs, acc(0.65), "semi-e")
              + _cells(ESTIMATE, "accuracy", "state", (0.0,), {0.0: {u: 0.8 for u in users}}, "hsmm-filter")
              + _cells(ESTIMATE, "edit", "state", (0.0,), {0.0: {u: 70.0 for u in users}}, "hsmm-filter")
              + _cells(ESTIMATE, "accuracy", "state", (0.0,), {0.0: {u: 0.85 for u in users}}, "gru-c")
              + _cells(ESTIMATE, "edit", "state", (0.0,), {0.0: {u: 40.0 for u in users}}, "gru-c"))
     factories = {"hold": "dvbase.reference.Hold", "kf-a": "dvbase.kalman.K", "kf-b": "dvbase.kalman.K",
                  "gru-c": "davincinet.gru.G", "oracle-d": "dvbase.reference.O", "hsmm": "dvbase.markov.H",
-                 "hsmm-filter": "dvbase.markov.H"}
+                 "hsmm-filter": "dvbase.markov.H", "semi-e": "dvbase.markov.S"}
     manifest = {"method_info": {m: {"factory": f, "oracle": m == "oracle-d"} for m, f in factories.items()}}
+    manifest["method_info"]["semi-e"]["seeds"] = [0, 1]  # a Markov chain on a learned recogniser
     return cells, manifest, list(factories)
 
 
