@@ -93,7 +93,18 @@ def _at(cells: list[dict], task: str, metric: str, seconds: float, variable: str
 
 def is_learned(manifest: dict, method: str) -> bool:
     """Whether a method learns: of a learned family, or trained once per seed (a Markov chain on
-    Fusion-K's beliefs, ``semi-markov-fusion-k``, is; ``hsmm`` is not)."""
+    Fusion-K's beliefs, ``semi-markov-fusion-k``, is; ``hsmm`` is not).
+
+    Parameters
+    ----------
+    manifest : dict
+        The task run's manifest (its ``method_info``).
+    method : str
+
+    Returns
+    -------
+    bool
+    """
     return _family(manifest, method) in LEARNED or "seeds" in manifest.get("method_info", {}).get(method, {})
 
 

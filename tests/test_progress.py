@@ -26,8 +26,9 @@ def fakes():
 
 
 def _run(config, out, *extra, methods=("fake-cv", "gru"), folds=("B", "C")):
+    # in this process, one job after the other (--jobs defaults to the cores)
     return main(["run", "--config", config, "--horizons", "1-5", "--out", str(out), "--no-report",
-                 "--methods", *methods, "--folds", *folds, *extra])
+                 "--methods", *methods, "--folds", *folds, "--jobs", "1", *extra])
 
 
 def _job_lines(err):
@@ -68,7 +69,7 @@ def test_quiet_writes_nothing_on_stderr(small_config, tmp_path, fakes, capfd):
 
 def test_a_study_logs_one_line_per_job(small_config, tmp_path, fakes, capfd):
     assert main(["study", "users", "--config", small_config, "--methods", "fake-cv", "--folds", "B",
-                 "--out", str(tmp_path / "study")]) == 0
+                 "--out", str(tmp_path / "study"), "--jobs", "1"]) == 0
     err = capfd.readouterr().err
     assert "\r" not in err
     lines = _job_lines(err)
@@ -92,7 +93,7 @@ def test_a_failed_job_line_says_why(small_config, tmp_path, fakes, capfd):
 def test_the_inner_bars_reach_the_predictors_but_not_the_cache_keys(small_config, tmp_path, fakes):
     def plan(**kw):
         config = resolve_config({"out": str(tmp_path / "o"), "methods": ["gru", "fake-cv"], "folds": ["B"],
-                                 "horizons": "1-5"}, small_config)
+                                 "horizons": "1-5", "jobs": 1}, small_config)
         return {j.method: j for j in plan_run(config, **kw).jobs}
 
     quiet, plain, verbose = plan(progress=False), plan(verbose=False), plan(verbose=True)
@@ -104,7 +105,8 @@ def test_the_inner_bars_reach_the_predictors_but_not_the_cache_keys(small_config
 
     from benchmarks.study_users import plan_study
 
-    config = resolve_config({"out": str(tmp_path / "s"), "methods": ["gru"], "folds": ["B"]}, small_config)
+    config = resolve_config({"out": str(tmp_path / "s"), "methods": ["gru"], "folds": ["B"], "jobs": 1},
+                            small_config)
     assert plan_study(config).jobs[0].job.params["progress"] is False  # the study: only with -v
     assert plan_study(config, verbose=True).jobs[0].job.params["progress"] is True
 
