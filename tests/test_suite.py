@@ -22,8 +22,9 @@ def fakes():
 
 
 def run_cli(config, out, *extra, methods=("fake-cv", "fake-prior"), report=False):
+    # in this process unless extra names --jobs (a later --jobs wins): the fakes count their fits here
     return main(["run", "-q", "--config", config, "--horizons", "1-10", "--out", str(out),
-                 "--methods", *methods, *extra] + ([] if report else ["--no-report"]))
+                 "--methods", *methods, "--jobs", "1", *extra] + ([] if report else ["--no-report"]))
 
 
 @parametrize_with_checks([NoisyVelocity(random_state=0), CountingPrior(random_state=0), SpeedEstimator(),
@@ -230,7 +231,7 @@ def test_model_cache_hit_skips_fit(small_config, tmp_path, fakes):
     f = tmp_path / "alpha.toml"
     f.write_text(SMALL_CONFIG + "\n[method_params.fake-prior]\nalpha = 3.0\n")
     assert main(["run", "-q", "--config", str(f), "--horizons", "1-10", "--out", str(tmp_path / "c"),
-                 "--methods", "fake-prior", "--cache-dir", str(cache), "--no-report"]) == 0
+                 "--methods", "fake-prior", "--cache-dir", str(cache), "--no-report", "--jobs", "1"]) == 0
     assert CountingPrior.fits == 8
     assert len(list((cache / "models").glob("*.pkl"))) == 8
 

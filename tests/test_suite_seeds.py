@@ -57,8 +57,9 @@ def fakes():
 
 
 def run(config, out, *extra, methods=("fake-learned", "fake-cv"), report=True):
+    # in this process unless extra names --jobs (a later --jobs wins): the fakes count their fits here
     return main(["run", "-q", "--config", config, "--horizons", "1-5", "--folds", "B,C", "--out", str(out),
-                 "--methods", *methods, *extra] + ([] if report else ["--no-report"]))
+                 "--methods", *methods, "--jobs", "1", *extra] + ([] if report else ["--no-report"]))
 
 
 def header(path):
