@@ -342,7 +342,22 @@ def headline_markdown(records: list[dict], tests: list[dict]) -> str:
 
 def headline_csv(records: list[dict]) -> str:
     """The headline's records as CSV."""
-    cols = ["task", "role", "method", "kind", "metric", "horizon_s", "mean", "ci_low", "ci_high", "ratio_to_hold"]
+    return records_csv(records, ["task", "role", "method", "kind", "metric", "horizon_s", "mean", "ci_low",
+                                 "ci_high", "ratio_to_hold"])
+
+
+def records_csv(records: list[dict], cols: list[str]) -> str:
+    """Records as CSV with the columns ``cols``, floats to 6 significant digits.
+
+    Parameters
+    ----------
+    records : list of dict
+    cols : list of str
+
+    Returns
+    -------
+    str
+    """
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
     w.writeheader()

@@ -24,8 +24,6 @@ names, so its folder has every task's results and the cross-task headline; it ad
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 from pathlib import Path
 
@@ -35,7 +33,7 @@ from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 
 from . import registry
 from .config import ConfigError, RunConfig
-from .crosstask import _at, _ratio, load_tasks
+from .crosstask import _at, _ratio, load_tasks, records_csv
 from .multitask import TasksPlan, execute_tasks, plan_tasks
 from .results import atomic_write_text
 from .stats import AXIS_MEAN
@@ -225,13 +223,8 @@ def study_markdown(records: list[dict]) -> str:
 
 def study_csv(records: list[dict]) -> str:
     """The study's records as CSV."""
-    cols = ["task", "method", "mode", "kind", "metric", "horizon_s", "mean", "ci_low", "ci_high", "ratio_to_hold"]
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
-    w.writeheader()
-    for r in records:
-        w.writerow({k: (f"{r[k]:.6g}" if isinstance(r[k], float) else r[k]) for k in cols})
-    return buf.getvalue()
+    return records_csv(records, ["task", "method", "mode", "kind", "metric", "horizon_s", "mean", "ci_low",
+                                 "ci_high", "ratio_to_hold"])
 
 
 def fig_tasks_study(records: list[dict], seconds: float = 1.0):
