@@ -57,10 +57,10 @@ import warnings
 from . import registry
 
 PERF_TARGETS: dict[str, str] = {
-    "kalman": "benchmarks.perf_kalman",
-    "suite": "benchmarks.perf_suite",
-    "online": "benchmarks.perf_online",
-    "vision": "benchmarks.perf_vision",
+    "kalman": "benchmarks.perf.kalman",
+    "suite": "benchmarks.perf.suite",
+    "online": "benchmarks.perf.online",
+    "vision": "benchmarks.perf.vision",
 }
 """``dvbench perf NAME`` runs ``main(argv)`` of the module named here."""
 
@@ -148,9 +148,9 @@ def _cmd_run(args) -> int:
     import json
 
     from .config import ConfigError, resolve_config
-    from .figures import figure_methods as drawing
-    from .multitask import execute_tasks, is_multitask, plan_tasks
-    from .suite import execute, plan_run, stderr_is_terminal
+    from .report.figures.core import figure_methods as drawing
+    from .run.multitask import execute_tasks, is_multitask, plan_tasks
+    from .run.suite import execute, plan_run, stderr_is_terminal
 
     shown = _figure_methods(args)
     cli = {"preset": args.preset, "dataset": args.dataset, "horizons": args.horizons,
@@ -192,7 +192,7 @@ def _cmd_run(args) -> int:
 
 def _cmd_study_users(args) -> int:
     from .config import ConfigError, resolve_config
-    from .study_users import execute_study, plan_study
+    from .studies.users import execute_study, plan_study
 
     cli = {"preset": args.preset, "dataset": args.dataset, "methods": args.methods,
            "folds": args.folds, "seeds": args.seeds, "out": args.out,
@@ -221,8 +221,8 @@ def _cmd_study_tasks(args) -> int:
     import json
 
     from .config import ConfigError, resolve_config
-    from .study_tasks import execute_study_tasks, plan_study_tasks
-    from .suite import stderr_is_terminal
+    from .studies.tasks import execute_study_tasks, plan_study_tasks
+    from .run.suite import stderr_is_terminal
 
     cli = {"preset": args.preset, "dataset": args.dataset, "methods": args.methods, "folds": args.folds,
            "seeds": args.seeds, "out": args.out, "resume": args.resume, "device": args.device, "jobs": args.jobs,
@@ -256,8 +256,8 @@ def _cmd_windows_export(args) -> int:
     import json
 
     from .config import ConfigError, resolve_config
-    from .tabular import TableError
-    from .windows_export import export_windows, load_trials
+    from .external.tabular import TableError
+    from .external.windows import export_windows, load_trials
 
     cli = {"preset": args.preset, "dataset": args.dataset, "horizons": args.horizons, "t_obs": args.t_obs,
            "rate_hz": args.rate_hz, "folds": args.folds, "seed": args.seed}
@@ -277,7 +277,7 @@ def _cmd_windows_export(args) -> int:
 
 def _cmd_score(args) -> int:
     from .config import ConfigError
-    from .scoring import SubmissionError, score_submission
+    from .external.scoring import SubmissionError, score_submission
 
     from pathlib import Path
 
@@ -311,10 +311,10 @@ def _cmd_score(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from .crosstask import is_tasks_run, write_tasks_report
-    from .study_tasks import is_study, write_study_report
-    from .figures import figure_methods as drawing
-    from .report import ReportError, load_run, method_order, write_report
+    from .report.crosstask import is_tasks_run, write_tasks_report
+    from .studies.tasks import is_study, write_study_report
+    from .report.figures.core import figure_methods as drawing
+    from .report.core import ReportError, load_run, method_order, write_report
 
     shown = _figure_methods(args)
     try:

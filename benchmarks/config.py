@@ -94,7 +94,7 @@ class RunConfig:
         writes them later otherwise).
     quoted : bool
         Quote the daVinciNet paper's rows in the report when the run's protocol is
-        the paper's (:func:`benchmarks.paper.protocol_mismatch`); ``--no-quoted``
+        the paper's (:func:`benchmarks.report.paper.protocol_mismatch`); ``--no-quoted``
         sets it to False.
     train_tasks : str or list of str
         Which tasks' trials every method trains on in a run of several tasks:

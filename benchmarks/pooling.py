@@ -187,7 +187,7 @@ def mask_to_task(forecasts: dict, n_states: int, state_names) -> dict:
     Parameters
     ----------
     forecasts : dict
-        :func:`benchmarks.jobs.forecast_all`'s output: ``state`` (StateForecast,
+        :func:`benchmarks.run.jobs.forecast_all`'s output: ``state`` (StateForecast,
         (N, H, K_union)), ``estimate`` ((N, K_union)), ``trajectory``.
     n_states : int
         K of the target task.
@@ -217,7 +217,7 @@ def validation_scores(forecasts: dict, windows) -> dict:
     Parameters
     ----------
     forecasts : dict
-        :func:`benchmarks.jobs.forecast_all` of ``windows``, in the target vocabulary.
+        :func:`benchmarks.run.jobs.forecast_all` of ``windows``, in the target vocabulary.
     windows : Windows
     """
     out = {}

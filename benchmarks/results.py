@@ -1,8 +1,8 @@
 """The results folder: where a run's files go, how they are written and read back.
 
 One module for the folder's layout and file formats, shared by the harness
-(:mod:`benchmarks.suite`, which writes), the report (:mod:`benchmarks.report`) and the
-figures (:mod:`benchmarks.figures`), which read it. It imports no other module of
+(:mod:`benchmarks.run.suite`, which writes), the report (:mod:`benchmarks.report.core`) and the
+figures (:mod:`benchmarks.report.figures.core`), which read it. It imports no other module of
 :mod:`benchmarks`, so any of them can import it at the top::
 
     OUT/jobs/<method>/<fold>.csv     metric rows of one job (its presence marks the job done)

@@ -66,7 +66,7 @@ one label (:func:`segments`):
 
 Frames whose truth is unlabeled (-1) are removed from both sequences before they
 are cut into segments. The benchmark computes them per held-out trial and averages
-over trials (see :func:`benchmarks.jobs.score_forecasts`).
+over trials (see :func:`benchmarks.run.jobs.score_forecasts`).
 """
 
 from __future__ import annotations

@@ -275,7 +275,7 @@ def main(argv=None) -> int:
     inputs, windows = read_inputs(out / "windows.inputs.csv", side), read_windows(out / "windows.csv")
 
     # 2. training data: the dataset itself, the fold's training and validation users only
-    from benchmarks.windows_export import load_trials
+    from benchmarks.external.windows import load_trials
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -157,11 +157,11 @@ def redraw(text: str) -> str:
 
 # ------------------------------------------------------------------ tests
 def test_the_graph_sees_imports_at_every_level():
-    assert "benchmarks.results" in GRAPH["benchmarks.suite"]  # from .results import ... (module level)
+    assert "benchmarks.results" in GRAPH["benchmarks.run.suite"]  # from .results import ... (module level)
     assert "benchmarks.registry" in GRAPH["benchmarks.cli"]  # from . import registry
-    assert "benchmarks.suite" in GRAPH["benchmarks.cli"]  # inside _cmd_run
-    assert "dvbase.data.synthetic" in GRAPH["benchmarks.perf_online"]  # inside _fit_small
-    assert "dvbase.data" in GRAPH["benchmarks.suite"]  # a package's names
+    assert "benchmarks.run.suite" in GRAPH["benchmarks.cli"]  # inside _cmd_run
+    assert "dvbase.data.synthetic" in GRAPH["benchmarks.perf.online"]  # inside _fit_small
+    assert "dvbase.data" in GRAPH["benchmarks.run.suite"]  # a package's names
     assert _cycle_through("a", {"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert _cycle_through("a", {"a": {"b"}, "b": {"c"}, "c": {"b"}}) is None
 

@@ -7,7 +7,7 @@ from benchmarks import registry
 from benchmarks.cli import main
 from benchmarks.config import ConfigError, resolve_config
 from benchmarks.results import read_metrics
-from benchmarks.suite import plan_run
+from benchmarks.run.suite import plan_run
 from dvbase.conformal import ConformalPredictor
 from dvbase.temperature import TemperatureScaledPredictor
 

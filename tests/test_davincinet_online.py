@@ -250,7 +250,7 @@ def test_online_float32_is_close(kin_model, data):
 
 
 def test_job_record_names_the_inputs_chosen_on_the_validation_user(recognizer_model, kin_model):
-    from benchmarks.jobs import validation_choices
+    from benchmarks.run.jobs import validation_choices
 
     est = recognizer_model.estimator_  # rnn-filter chose among positions=("absolute", "relative")
     assert est.positions_ in ("absolute", "relative") and len(est.position_scores_) == 2

@@ -267,7 +267,7 @@ OBJECTS = public_objects()
 def test_the_checker_sees_the_whole_project():
     names = {q for q, *_ in OBJECTS}
     for expected in ("dvbase.data.trial.Trial", "dvbase.kalman.predictors.KalmanPredictor.fit",
-                     "davincinet.predictors.DaVinciNetPredictor", "benchmarks.suite.run",
+                     "davincinet.predictors.DaVinciNetPredictor", "benchmarks.run.suite.run",
                      "davincinet.vision.tracker.InstrumentTracker", "dvbase.data.windows.Windows.kinematics"):
         assert expected in names
     assert len(OBJECTS) > 400

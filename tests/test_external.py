@@ -19,11 +19,11 @@ import numpy as np
 import pytest
 
 from benchmarks.cli import main
-from benchmarks.leakage import diagnose, window_measures
+from benchmarks.external.leakage import diagnose, window_measures
 from benchmarks.results import read_metrics
-from benchmarks.submission import SubmissionError, read_submission, write_submission
-from benchmarks.tabular import read_table
-from benchmarks.windows_export import fold_windows, load_trials, read_export
+from benchmarks.external.submission import SubmissionError, read_submission, write_submission
+from benchmarks.external.tabular import read_table
+from benchmarks.external.windows import fold_windows, load_trials, read_export
 from dvbase.forecast import TrajectoryForecast
 from dvbase.kalman import KalmanPredictor
 from dvbase.reference import HoldPredictor, PersistOraclePredictor, PriorPredictor

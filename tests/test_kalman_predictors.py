@@ -228,7 +228,7 @@ def test_the_methods_are_registered():
 
 
 def test_perf_kalman_prints_the_agreed_json_keys(capsys):
-    from benchmarks.perf_kalman import main
+    from benchmarks.perf.kalman import main
 
     assert main(["--n-windows", "40", "--imm-windows", "4", "--repeat", "1", "--json"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

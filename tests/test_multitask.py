@@ -11,8 +11,8 @@ import pytest
 from benchmarks.cli import main
 from benchmarks.config import ConfigError, RunConfig, default_jobs, resolve_config
 from benchmarks.datasets import DatasetSpecError, load_tasks, task_selection
-from benchmarks.jobs import FoldData, run_job
-from benchmarks.multitask import plan_tasks
+from benchmarks.run.jobs import FoldData, run_job
+from benchmarks.run.multitask import plan_tasks
 from benchmarks.pooling import (candidates, check_train_tasks, choose_on_validation, mask_to_task,
                                 training_data)
 from benchmarks.registry import MethodSpec, get
@@ -340,7 +340,7 @@ def _task_cells(scale):
 
 
 def test_the_cross_task_headline_names_each_familys_best_and_pairs_every_user_of_every_task():
-    from benchmarks.crosstask import choose_rows, headline_markdown, headline_records, paired_tests
+    from benchmarks.report.crosstask import choose_rows, headline_markdown, headline_records, paired_tests
 
     per_task = {"Alpha": _task_cells(1.0), "Beta": _task_cells(3.0)}
     rows = choose_rows(*per_task["Alpha"])
@@ -363,7 +363,7 @@ def test_the_cross_task_headline_names_each_familys_best_and_pairs_every_user_of
 
 
 def test_the_study_of_tasks_trains_each_method_three_ways(tasks_root, tmp_path, capsys):
-    from benchmarks.study_tasks import coverage, study_methods
+    from benchmarks.studies.tasks import coverage, study_methods
 
     loaded = load_tasks(str(tasks_root), ("Alpha", "Beta", "Gamma"))
     # Alpha has G1-G8, Beta G5-G12, Gamma no labels: Beta covers Alpha's G5-G8 frames only

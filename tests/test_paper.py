@@ -22,9 +22,9 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import paper
+from benchmarks.report import paper
 from benchmarks.cli import build_parser, main
-from benchmarks.report import load_cells, paper_comparison, table2, table3
+from benchmarks.report.core import load_cells, paper_comparison, table2, table3
 
 REPO = Path(__file__).resolve().parents[1]
 FIXTURE = REPO / "tests" / "data" / "paper_comparison"
@@ -59,24 +59,24 @@ def test_the_package_data_is_the_shared_copy_and_ships_in_the_wheel():
         import tomllib
     except ModuleNotFoundError:  # Python 3.10
         import tomli as tomllib
-    data = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["benchmarks"]
+    data = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["benchmarks.report"]
     for name in (paper.TABLE2_FILE, paper.TABLE3_FILE):
         path = paper.REFERENCE_DIR / name
-        assert any(path.match(str(Path("benchmarks") / pattern)) for pattern in data), f"{name} is not package data"
+        assert any(path.match(str(Path("benchmarks/report") / pattern)) for pattern in data), f"{name} is not package data"
     if SHARED.is_dir():  # the copy the project was given, as printed
         assert (paper.REFERENCE_DIR / paper.TABLE2_FILE).read_bytes() == (SHARED / "davincinet_table2.csv").read_bytes()
         assert (paper.REFERENCE_DIR / paper.TABLE3_FILE).read_bytes() == (SHARED / "davincinet_table3.csv").read_bytes()
 
 
 def _import_with(tmp_path: Path, table2_text: str | None = None, table3_text: str | None = None):
-    """Import a copy of benchmarks/paper.py whose reference folder holds the given files."""
+    """Import a copy of benchmarks/report/paper.py whose reference folder holds the given files."""
     ref = tmp_path / "reference"
     ref.mkdir(parents=True)
     for name, text in ((paper.TABLE2_FILE, table2_text), (paper.TABLE3_FILE, table3_text)):
         src = (paper.REFERENCE_DIR / name).read_text()
         (ref / name).write_text(src if text is None else text)
     shutil.copy(Path(paper.__file__), tmp_path / "paper_probe.py")
-    spec = importlib.util.spec_from_file_location("benchmarks.paper_probe", tmp_path / "paper_probe.py")
+    spec = importlib.util.spec_from_file_location("benchmarks.report.paper_probe", tmp_path / "paper_probe.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)  # relative imports resolve to the real benchmarks package
     return module
@@ -311,10 +311,10 @@ def test_a_synthetic_run_carries_no_quoted_rows(tmp_path, monkeypatch):
     _has_no_quoted(out)
     assert json.loads((out / "manifest.json").read_text())["config"]["quoted"] is True
     # --no-quoted reaches the report of the run
-    import benchmarks.suite
+    import benchmarks.run.suite
 
     seen = {}
-    monkeypatch.setattr(benchmarks.suite, "write_report", lambda out, **kw: seen.update(kw))
+    monkeypatch.setattr(benchmarks.run.suite, "write_report", lambda out, **kw: seen.update(kw))
     assert main(["run", "-q", "--config", str(tmp_path / "c.toml"), "--methods", "hold", "--folds", "B",
                  "--horizons", "10", "--no-quoted", "--out", str(tmp_path / "off")]) == 0
     assert seen == {"seed": 0, "quoted": False}
@@ -322,7 +322,7 @@ def test_a_synthetic_run_carries_no_quoted_rows(tmp_path, monkeypatch):
 
 
 def test_fig4_marks_the_papers_values_at_1_s(fixture_cells):
-    from benchmarks.figures import fig_mae
+    from benchmarks.report.figures.core import fig_mae
 
     cells, manifest, methods = fixture_cells
     fig = fig_mae(cells, manifest, methods, paper.quoted_for(manifest))

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from benchmarks import perf_online
+from benchmarks.perf import online as perf_online
 from dvbase.data import TrialSet, make_windows
 
 

@@ -14,7 +14,7 @@ from test_suite_fakes import fake_methods
 
 from benchmarks.cli import main
 from benchmarks.config import resolve_config
-from benchmarks.suite import JobProgress, format_duration, plan_run
+from benchmarks.run.suite import JobProgress, format_duration, plan_run
 
 JOB_LINE = re.compile(r"^\[(\d+)/(\d+)\] (\S+) (ok|FAILED) \d+\.\d s \((ETA .+|done in .+)\)(: .+)?$")
 
@@ -103,7 +103,7 @@ def test_the_inner_bars_reach_the_predictors_but_not_the_cache_keys(small_config
     assert quiet["gru"].cache_key == plain["gru"].cache_key == verbose["gru"].cache_key
     assert "progress" not in verbose["fake-cv"].params  # only where the predictor has one
 
-    from benchmarks.study_users import plan_study
+    from benchmarks.studies.users import plan_study
 
     config = resolve_config({"out": str(tmp_path / "s"), "methods": ["gru"], "folds": ["B"], "jobs": 1},
                             small_config)

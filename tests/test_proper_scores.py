@@ -6,7 +6,7 @@ import pytest
 from scipy.stats import chi2, norm
 
 from benchmarks import registry
-from benchmarks.jobs import score_forecasts
+from benchmarks.run.jobs import score_forecasts
 from dvbase.data import make_windows
 from dvbase.data.trial import Trial, TrialSet
 from dvbase.forecast import TRAJECTORY, StateForecast, TrajectoryForecast

@@ -9,10 +9,10 @@ import pytest
 from scipy.stats import bootstrap, wilcoxon
 
 from benchmarks.cli import main
-from benchmarks.report import (derived_rows, hold_limited, mark_cells, marks_note, md_cell, printed_decimals,
+from benchmarks.report.core import (derived_rows, hold_limited, mark_cells, marks_note, md_cell, printed_decimals,
                                quoted_number, row_decimals, summarize_run, summary_markdown, table2, table2b, table3,
                                tex_cell)
-from benchmarks.stats import bootstrap_ci, summarize, wilcoxon_p
+from benchmarks.report.stats import bootstrap_ci, summarize, wilcoxon_p
 from test_paper import tex_problems
 from test_suite_fakes import fake_methods
 
@@ -153,7 +153,7 @@ def test_table3_has_accuracy_at_three_horizons_and_the_recognition_block():
 
 
 def test_table3_recognition_block_has_edit_and_segmental_f1_where_the_run_has_them():
-    from benchmarks.report import glossary
+    from benchmarks.report.core import glossary
 
     spec = _spec()
     seq = {"edit": [60.0 + i for i in range(6)], "f1_10": [70.0] * 6, "f1_25": [65.0] * 6,
@@ -186,7 +186,7 @@ def test_table3_recognition_block_has_edit_and_segmental_f1_where_the_run_has_th
     assert {r["metric"] for r in recs if r["task"] == "estimate"} >= {"edit", "f1_10", "f1_25", "f1_50"}
     best = next(r for r in recs if r["method"] == "hmm-filter" and r["metric"] == "edit")
     assert best["best"] == "True" and best["better"] == "higher"
-    # benchmarks.stats ranks them itself (higher is better), like accuracy
+    # benchmarks.report.stats ranks them itself (higher is better), like accuracy
     assert all(c["better"] == "higher" for c in cells if c["metric"] in seq)
     text = "\n".join(glossary(t3["body"], {c["metric"] for c in cells}))
     assert "- **Edit**: the edit score" in text and "- **F1@10, F1@25, F1@50**: the segmental F1" in text
@@ -410,7 +410,7 @@ def test_quoted_numbers_keep_the_papers_precision():
     assert printed_decimals(3.8, "rmse") == 1
     assert quoted_number(3.8, "rmse", row_decimals([3.8, 2.81], "rmse")) == "3.80"
     assert quoted_number(5.0, "mae") == "5"
-    from benchmarks import paper
+    from benchmarks.report import paper
 
     cells = summarize_run(rows_of(_spec()), MANIFEST, MANIFEST["methods"])
     quoted = paper.quoted_rows()
@@ -428,8 +428,8 @@ def _with_mape_range(spec: dict) -> dict:
 
 
 def test_table2_gives_mape_as_a_share_of_the_range_and_the_papers_only_beside_its_rows():
-    from benchmarks import paper
-    from benchmarks.report import glossary, paper_comparison
+    from benchmarks.report import paper
+    from benchmarks.report.core import glossary, paper_comparison
 
     methods = MANIFEST["methods"]
     cells = summarize_run(rows_of(_with_mape_range(_spec())), MANIFEST, methods)

@@ -5,7 +5,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from benchmarks.jobs import score_forecasts
+from benchmarks.run.jobs import score_forecasts
 from dvbase.forecast import ESTIMATE, STATE, StateForecast
 from dvbase.metrics import SEQUENCE_METRICS, edit_score, segmental_f1, segments, sequence_scores
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from test_suite_fakes import SMALL_CONFIG, fake_methods
 
-import benchmarks.study_users as su
+import benchmarks.studies.users as su
 from benchmarks.cli import main
 from benchmarks.config import resolve_config
 from benchmarks.results import read_metrics

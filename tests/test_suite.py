@@ -11,7 +11,7 @@ from benchmarks.cli import main
 from benchmarks.config import ConfigError, load_preset, resolve_config
 from benchmarks.registry import MethodSpec
 from benchmarks.results import read_metrics
-from benchmarks.suite import plan_run
+from benchmarks.run.suite import plan_run
 from dvbase.checks import parametrize_with_checks
 from test_suite_fakes import SMALL_CONFIG, CountingPrior, JointFake, NoisyVelocity, SpeedEstimator, fake_methods
 
@@ -205,7 +205,7 @@ def test_joblib_and_dask_run_the_same_jobs(small_config, tmp_path, fakes):
 def test_unreachable_dask_scheduler_is_a_usage_error(small_config, tmp_path, fakes, capsys, monkeypatch):
     import socket
 
-    from benchmarks import executors
+    from benchmarks.run import executors
 
     with socket.socket() as s:  # a free port with no scheduler behind it
         s.bind(("127.0.0.1", 0))
@@ -274,7 +274,7 @@ def test_resume_runs_only_the_missing_jobs(small_config, tmp_path, fakes, capsys
 
 
 def test_perf_emulation_adds_two_users_of_five_copied_trials(synthetic_4users):
-    from benchmarks.perf_suite import classical_methods, emulate_full_suturing
+    from benchmarks.perf.suite import classical_methods, emulate_full_suturing
 
     em = emulate_full_suturing(synthetic_4users, n_copies=6)
     assert len(em) == len(synthetic_4users) + 6
@@ -286,7 +286,7 @@ def test_perf_emulation_adds_two_users_of_five_copied_trials(synthetic_4users):
 
 
 def test_cache_key_sees_nested_estimators_and_arrays():
-    from benchmarks.cache import cache_key, canonical
+    from benchmarks.run.cache import cache_key, canonical
 
     a = {"estimator": NoisyVelocity(bias_mm=0.1), "w": np.arange(3.0)}
     assert cache_key(a) == cache_key({"estimator": NoisyVelocity(bias_mm=0.1), "w": np.arange(3.0)})

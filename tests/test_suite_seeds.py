@@ -14,10 +14,10 @@ from benchmarks import registry
 from benchmarks.cli import main
 from benchmarks.config import ConfigError, parse_seeds, resolve_config
 from benchmarks.registry import MethodSpec
-from benchmarks.report import CELL_COLUMNS, SEED_CELL_COLUMNS
+from benchmarks.report.core import CELL_COLUMNS, SEED_CELL_COLUMNS
 from benchmarks.results import METRIC_COLUMNS, SEEDED_METRIC_COLUMNS, read_metrics
-from benchmarks.stats import summarize
-from benchmarks.suite import plan_run
+from benchmarks.report.stats import summarize
+from benchmarks.run.suite import plan_run
 from test_suite_fakes import SMALL_CONFIG, NoisyVelocity, fake_methods
 
 class LearnedFake(NoisyVelocity):

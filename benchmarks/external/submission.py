@@ -1,6 +1,6 @@
 """Submissions: forecasts made outside the registry, read and checked against the exported windows.
 
-A submission is a long table, CSV or Parquet (:mod:`benchmarks.tabular`), with one
+A submission is a long table, CSV or Parquet (:mod:`benchmarks.external.tabular`), with one
 row per (window, horizon step); the windows are those of ``dvbench windows export``::
 
     fold, trial_id, t, step     the window, as the export names it, and the step, 1 .. horizon
@@ -39,7 +39,7 @@ import numpy as np
 
 from dvbase.forecast import STATE, TRAJECTORY, StateForecast, TrajectoryForecast
 
-from .results import atomic_write_text
+from ..results import atomic_write_text
 from .tabular import TableError, read_table, write_table
 
 FORMAT = "dvbench-submission/1"
@@ -449,7 +449,7 @@ def read_submission(path, folds: list, fingerprint: str, *, name: str | None = N
         The submission table (``.csv`` or ``.parquet``); its sidecar is the same
         name with ``.json``.
     folds : list of (str, Windows)
-        :func:`benchmarks.windows_export.fold_windows` of the dataset and protocol.
+        :func:`benchmarks.external.windows.fold_windows` of the dataset and protocol.
     fingerprint : str
         The dataset's fingerprint.
     name : str, optional
@@ -535,7 +535,7 @@ def submission_columns(folds: list, forecasts: dict, *, cov: str = "diag") -> di
     Parameters
     ----------
     folds : list of (str, Windows)
-        :func:`benchmarks.windows_export.fold_windows`.
+        :func:`benchmarks.external.windows.fold_windows`.
     forecasts : dict
         ``fold -> {"trajectory": TrajectoryForecast, "state": StateForecast}`` (either
         or both), N windows of the fold each, in the export's order.
@@ -597,7 +597,7 @@ def write_submission(path, folds: list, forecasts: dict, *, method: str, fingerp
     fingerprint : str
         The dataset fingerprint (the export sidecar's ``dataset.fingerprint``).
     export : dict, optional
-        The window export's sidecar (:func:`benchmarks.windows_export.read_export`):
+        The window export's sidecar (:func:`benchmarks.external.windows.read_export`):
         its protocol and dataset spec are copied into the submission's sidecar, so
         that ``dvbench score`` needs no ``--windows``.
     oracle : bool, default False

@@ -3,8 +3,8 @@
 A run is a set of jobs, one per (method, held-out user). Each job fits the method on
 the fold's training users (or loads the fit from the model cache), forecasts every
 window of the held-out user and scores every requested horizon step
-(:mod:`benchmarks.jobs`). Jobs run in this process, in joblib workers or on a Dask
-cluster (:mod:`benchmarks.executors`); the driver writes each job's results
+(:mod:`benchmarks.run.jobs`). Jobs run in this process, in joblib workers or on a Dask
+cluster (:mod:`benchmarks.run.executors`); the driver writes each job's results
 atomically, the metric rows last (the file helpers are in :mod:`benchmarks.results`)::
 
     OUT/jobs/<method>/<fold>.csv     metric rows (its presence marks the job done)
@@ -52,16 +52,16 @@ import numpy as np
 from dvbase.data import DataFormatError, TrialSet, leave_one_user_out
 from dvbase.forecast import ESTIMATE, STATE
 
-from . import registry
+from .. import registry
 from .cache import IGNORED_PARAMS, ModelCache, cache_key, canonical, code_fingerprint
-from .config import ConfigError, RunConfig, resolve_config  # noqa: F401  (re-exported)
-from .datasets import DatasetSpecError, load_dataset
+from ..config import ConfigError, RunConfig, resolve_config  # noqa: F401  (re-exported)
+from ..datasets import DatasetSpecError, load_dataset
 from .executors import make_executor
 from .jobs import FoldData, Job, JobResult
-from .pooling import SAME, UNSEEN, candidates, check_pooling, check_train_tasks
-from .pooling import label as pooling_label
-from .report import write_report
-from .results import (atomic_write_bytes, atomic_write_text, check_resume, clean_partial, collect_rows, job_paths,
+from ..pooling import SAME, UNSEEN, candidates, check_pooling, check_train_tasks
+from ..pooling import label as pooling_label
+from ..report.core import write_report
+from ..results import (atomic_write_bytes, atomic_write_text, check_resume, clean_partial, collect_rows, job_paths,
                       metrics_csv_text, sort_key)
 
 log = logging.getLogger("dvbench")
@@ -133,7 +133,7 @@ class RunPlan:
         The job report on stderr (:class:`JobProgress`).
     fold_others : dict or None
         Per held-out user, the other tasks' trials its pooled jobs may train on
-        (:class:`~benchmarks.jobs.FoldData` ``others``); None when no job pools.
+        (:class:`~benchmarks.run.jobs.FoldData` ``others``); None when no job pools.
     skipped : list of str
         Methods left out because the dataset has no labeled frame (they only
         forecast or recognise states).

@@ -16,14 +16,14 @@ writes
   at 1 s per method (Table III), and current-frame recognition of the estimators;
 - ``tables/per_horizon.csv``: every cell at every horizon, every metric of the run
   (with the derived means of :func:`derived_rows`);
-- ``figures/``: see :mod:`benchmarks.figures`;
+- ``figures/``: see :mod:`benchmarks.report.figures.core`;
 - ``summary.md``: what ran, the headline tables (MAE, RMSE, probabilistic scores,
   states), the figures and a glossary of every column.
 
 Every cell is the mean over folds with the std and a bootstrap 95 % CI over users;
 the best non-oracle method of each column is bold, and ``▲`` / ``▼`` mark a cell
 significantly better / worse than it: a two-sided Wilcoxon signed-rank p < 0.05,
-paired over folds (:mod:`benchmarks.stats`), in the direction the users' paired
+paired over folds (:mod:`benchmarks.report.stats`), in the direction the users' paired
 differences lean (:func:`mark_cells`). Oracles read the true labels: never bold, never marked. A
 trajectory method whose per-fold MAE is ``hold``'s at every step (its tuning chose
 the hold limit, :func:`hold_limited`) gets a note under Table II. Every ``.tex``
@@ -34,8 +34,8 @@ and the test use its per-fold means over seeds; the CSV tables gain ``n_seeds`` 
 ``std_seeds``.
 
 When the run's protocol is the daVinciNet paper's (JIGSAWS Suturing, 10 Hz, T_obs =
-20, the 1 s step; :func:`benchmarks.paper.protocol_mismatch`), Tables II and III also
-carry the paper's rows as printed (:func:`benchmarks.paper.quoted_rows`) under a rule,
+20, the 1 s step; :func:`benchmarks.report.paper.protocol_mismatch`), Tables II and III also
+carry the paper's rows as printed (:func:`benchmarks.report.paper.quoted_rows`) under a rule,
 marked "quoted from Qin et al. 2020, not computed here" (in the CSV tables: a
 ``source`` column): never bold, in no test and no CI. The summary's headline table
 gives every row's ratio to the run's ``hold`` (a quoted row's: a cross-copy ratio),
@@ -60,8 +60,8 @@ from scipy.stats import rankdata
 from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 
 from . import paper
-from .figures import write_figures
-from .results import atomic_write_text, is_oracle, read_metrics
+from .figures.core import write_figures
+from ..results import atomic_write_text, is_oracle, read_metrics
 from .stats import AXIS_MEAN, better, fold_values, summarize
 
 TABLE2_METRICS = (("rmse", "RMSE (mm)"), ("mae", "MAE (mm)"), ("mape", "MAPE (%)"))
@@ -185,9 +185,9 @@ def mark_cells(cells: list[dict]) -> list[dict]:
     """Set each cell's ``mark``: ``▲`` / ``▼`` when significantly better / worse than its column's best.
 
     A cell is marked when its Wilcoxon p against the best non-oracle method of
-    its column (``p_vs_best`` of :func:`benchmarks.stats.summarize`) is below
+    its column (``p_vs_best`` of :func:`benchmarks.report.stats.summarize`) is below
     :data:`P_THRESHOLD`. The direction is the test's, in the metric's sense
-    (:func:`benchmarks.stats.better`): the sign of the signed-rank sum of its
+    (:func:`benchmarks.report.stats.better`): the sign of the signed-rank sum of its
     per-fold differences from the best (``folds``, as :func:`summarize_run`
     gives them), or of the difference of the means for cells without per-fold
     values. The two agree unless a few users' large differences outweigh the
@@ -223,7 +223,7 @@ def mark_cells(cells: list[dict]) -> list[dict]:
 def signed_rank_sum(a: dict, b: dict) -> float:
     """The Wilcoxon signed-rank sum of ``a - b`` paired by fold: positive when ``a`` is mostly the larger.
 
-    Zero differences are left out (as :func:`benchmarks.stats.wilcoxon_p`'s test
+    Zero differences are left out (as :func:`benchmarks.report.stats.wilcoxon_p`'s test
     does), ties get their mean rank.
 
     Parameters
@@ -331,7 +331,7 @@ def _columns(manifest: dict) -> list[str]:
 
 # --------------------------------------------------------------------------- quoted rows
 SOURCE_COLUMN = "source"
-"""The column the CSV tables gain when they quote the paper: ``computed`` or :data:`benchmarks.paper.QUOTED_NOTE`."""
+"""The column the CSV tables gain when they quote the paper: ``computed`` or :data:`benchmarks.report.paper.QUOTED_NOTE`."""
 
 
 def quoted_values(quoted: list[dict], task: str, seconds: float) -> dict:
@@ -340,7 +340,7 @@ def quoted_values(quoted: list[dict], task: str, seconds: float) -> dict:
     Parameters
     ----------
     quoted : list of dict
-        Rows of :func:`benchmarks.paper.quoted_rows`.
+        Rows of :func:`benchmarks.report.paper.quoted_rows`.
     task : str
     seconds : float
         The table's horizon; rows at another horizon are left out.
@@ -629,14 +629,14 @@ def table2(cells: list[dict], manifest: dict, methods: list[str], quoted: list[d
     Parameters
     ----------
     cells : list of dict
-        Per-cell summaries of :func:`benchmarks.stats.summarize` (the rows of
+        Per-cell summaries of :func:`benchmarks.report.stats.summarize` (the rows of
         ``per_horizon.csv``).
     manifest : dict
         The run's ``manifest.json``.
     methods : list of str
         Methods in table order (:func:`method_order`).
     quoted : list of dict, optional
-        The paper's rows (:func:`benchmarks.paper.quoted_for`): those at the
+        The paper's rows (:func:`benchmarks.report.paper.quoted_for`): those at the
         table's horizon go under a rule, as printed.
 
     Returns
@@ -806,14 +806,14 @@ def table3(cells: list[dict], manifest: dict, methods: list[str], quoted: list[d
     Parameters
     ----------
     cells : list of dict
-        Per-cell summaries of :func:`benchmarks.stats.summarize` (the rows of
+        Per-cell summaries of :func:`benchmarks.report.stats.summarize` (the rows of
         ``per_horizon.csv``).
     manifest : dict
         The run's ``manifest.json``.
     methods : list of str
         Methods in table order (:func:`method_order`).
     quoted : list of dict, optional
-        The paper's rows (:func:`benchmarks.paper.quoted_for`): its state
+        The paper's rows (:func:`benchmarks.report.paper.quoted_for`): its state
         accuracies go under a rule in the 1 s accuracy column, as printed.
 
     Notes
@@ -1377,13 +1377,13 @@ def paper_comparison(cells: list[dict], manifest: dict, methods: list[str], quot
     Parameters
     ----------
     cells : list of dict
-        Per-cell summaries of :func:`benchmarks.stats.summarize`.
+        Per-cell summaries of :func:`benchmarks.report.stats.summarize`.
     manifest : dict
         The run's ``manifest.json``.
     methods : list of str
         Methods in table order (:func:`method_order`).
     quoted : list of dict
-        The paper's rows (:func:`benchmarks.paper.quoted_for`).
+        The paper's rows (:func:`benchmarks.report.paper.quoted_for`).
 
     Returns
     -------
@@ -1458,7 +1458,7 @@ def derived_rows(rows: list[dict]) -> list[dict]:
     """Metric rows of the derived means that Table IIb shows, per (method, fold, seed, step).
 
     ``xyz``: the mean over the coordinates x1..z2 of :data:`AXIS_SCORES` (CRPS,
-    interval score), like :mod:`benchmarks.stats`' mean x,y,z of RMSE and MAE;
+    interval score), like :mod:`benchmarks.report.stats`' mean x,y,z of RMSE and MAE;
     ``arms``: the mean over arm1, arm2 of :data:`ARM_SCORES` (energy score, 3-D
     coverage95). A (fold, seed, step) enters only with every coordinate (arm)
     the method has anywhere; a mean the rows already hold is not made again.
@@ -1500,7 +1500,7 @@ def derived_rows(rows: list[dict]) -> list[dict]:
 def summarize_run(rows: list[dict], manifest: dict, methods: list[str], seed: int = 0) -> list[dict]:
     """The per-cell summaries of a run's metric rows, as the report uses them.
 
-    :func:`benchmarks.stats.summarize` of the rows and their :func:`derived_rows`,
+    :func:`benchmarks.report.stats.summarize` of the rows and their :func:`derived_rows`,
     with each cell's ``oracle`` flag and per-fold values (``folds``: ``{fold:
     value}``, the mean over seeds), the proper scores ranked
     and the marks set (:func:`mark_cells`).
@@ -1539,7 +1539,7 @@ def write_report(out, seed: int | None = None, quoted: bool = True) -> list[Path
         Bootstrap seed (the run's seed by default).
     quoted : bool, default True
         Quote the paper's rows when the run's protocol is the paper's
-        (:func:`benchmarks.paper.quoted_for`): in Tables II and III, the
+        (:func:`benchmarks.report.paper.quoted_for`): in Tables II and III, the
         summary's headline table, fig4 and ``tables/paper_comparison.md``.
         False (``--no-quoted``) leaves them out, and removes a
         ``paper_comparison.md`` an earlier report wrote.

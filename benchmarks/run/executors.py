@@ -1,7 +1,7 @@
 """Where jobs run: in this process, in joblib workers (``--jobs N``) or on a Dask cluster.
 
-Every executor runs the same :func:`~benchmarks.jobs.run_job` and hands each
-:class:`~benchmarks.jobs.JobResult` to ``on_result`` in the driver as it arrives;
+Every executor runs the same :func:`~benchmarks.run.jobs.run_job` and hands each
+:class:`~benchmarks.run.jobs.JobResult` to ``on_result`` in the driver as it arrives;
 the driver alone writes the run folder, so workers need no shared file system (only
 the model cache, when it should be shared, must be reachable from them).
 """
@@ -11,7 +11,7 @@ from __future__ import annotations
 import traceback
 from typing import Callable, Iterable
 
-from .config import ConfigError
+from ..config import ConfigError
 from .jobs import FoldData, Job, JobResult, run_job
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .results import atomic_write_bytes
+from ..results import atomic_write_bytes
 
 FORMATS = {".csv": "csv", ".parquet": "parquet"}
 """File suffix -> table format."""

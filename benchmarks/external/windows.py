@@ -28,9 +28,9 @@ import numpy as np
 
 from dvbase.data import leave_one_user_out, make_windows
 
-from .config import ConfigError
-from .datasets import DatasetSpecError, load_dataset
-from .results import atomic_write_text
+from ..config import ConfigError
+from ..datasets import DatasetSpecError, load_dataset
+from ..results import atomic_write_text
 from .tabular import table_format, write_table
 
 FORMAT = "dvbench-windows/1"

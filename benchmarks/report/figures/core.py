@@ -13,7 +13,7 @@
 - ``fig_trajectory_sample``: the forecast paths of a sample window with the 95 %
   ellipses (x-y) and bands (z) of the methods that give a covariance (the Kalman
   filters);
-- the calibration figures of :mod:`benchmarks.figures_calibration` (coverage against
+- the calibration figures of :mod:`benchmarks.report.figures.calibration` (coverage against
   level and horizon, the state reliability diagram, a conformal band beside the
   method's own).
 
@@ -46,12 +46,12 @@ from matplotlib.patches import Ellipse, Patch
 
 from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 
-from . import figures_calibration as calib
-from .paper import features_of
+from . import calibration as calib
+from ..paper import features_of
 from .plotting import colours as _colours
 from .plotting import legend_below as _legend_below
-from .results import atomic_write_bytes, is_oracle, sample_path
-from .stats import AXIS_MEAN
+from ...results import atomic_write_bytes, is_oracle, sample_path
+from ..stats import AXIS_MEAN
 
 _CHI2_2D_95 = 5.991464547107979  # chi-square quantile, 2 dof, 0.95
 ELLIPSE_STEPS_S = (0.5, 1.0, 2.0)
@@ -273,7 +273,7 @@ def figure_methods(names):
     """Within the block, :func:`write_figures` draws ``names`` (``--figure-methods``) unless given its own.
 
     It reaches the figures that ``dvbench run`` and ``dvbench report`` write through
-    :func:`benchmarks.report.write_report`. None: the default selection.
+    :func:`benchmarks.report.core.write_report`. None: the default selection.
 
     Parameters
     ----------
@@ -385,14 +385,14 @@ def fig_mae(cells, manifest, methods, quoted=(), shown=None) -> Figure | None:
     Parameters
     ----------
     cells : list of dict
-        Per-cell summaries of :func:`benchmarks.stats.summarize` (the rows of
+        Per-cell summaries of :func:`benchmarks.report.stats.summarize` (the rows of
         ``per_horizon.csv``).
     manifest : dict
         The run's ``manifest.json``.
     methods : list of str
         Methods in table order (:func:`method_order`).
     quoted : list of dict, optional
-        The paper's rows (:func:`benchmarks.paper.quoted_for`): their MAE at 1 s
+        The paper's rows (:func:`benchmarks.report.paper.quoted_for`): their MAE at 1 s
         as hollow black markers labelled "paper (quoted)", one shape per row
         (in the first panel the mean of their x1..z2).
     shown : list of str, optional
@@ -476,7 +476,7 @@ def fig_accuracy(cells, manifest, methods, shown=None) -> Figure | None:
     Parameters
     ----------
     cells : list of dict
-        Per-cell summaries of :func:`benchmarks.stats.summarize` (the rows of
+        Per-cell summaries of :func:`benchmarks.report.stats.summarize` (the rows of
         ``per_horizon.csv``).
     manifest : dict
         The run's ``manifest.json``.
@@ -529,7 +529,7 @@ def fig_per_user(cells, manifest, methods, shown=None) -> Figure | None:
     One x position per LOUO fold (held-out user), a dot per user and method and a
     line per method joining its users: how far the surgeons spread around the
     means of the tables. From the cells' per-fold values (``folds``, the mean over
-    seeds of :func:`benchmarks.report.summarize_run`).
+    seeds of :func:`benchmarks.report.core.summarize_run`).
 
     Parameters
     ----------
@@ -703,7 +703,7 @@ def fig_state_strip(samples: dict, fold: str, manifest, methods) -> Figure | Non
     Parameters
     ----------
     samples : dict of str to dict
-        Per method, the arrays of :func:`benchmarks.jobs.prediction_sample`.
+        Per method, the arrays of :func:`benchmarks.run.jobs.prediction_sample`.
     fold : str
         The held-out user the samples come from.
     manifest : dict
@@ -786,7 +786,7 @@ def fig_trajectory(samples: dict, fold: str, manifest, methods) -> Figure | None
     Parameters
     ----------
     samples : dict of str to dict
-        Per method, the arrays of :func:`benchmarks.jobs.prediction_sample`.
+        Per method, the arrays of :func:`benchmarks.run.jobs.prediction_sample`.
     fold : str
         The held-out user the samples come from.
     manifest : dict
@@ -936,7 +936,7 @@ def fig_conformal_sample(samples: dict, fold: str, manifest, methods) -> Figure 
     Parameters
     ----------
     samples : dict of str to dict
-        Per method, the arrays of :func:`benchmarks.jobs.prediction_sample`.
+        Per method, the arrays of :func:`benchmarks.run.jobs.prediction_sample`.
     fold : str
     manifest : dict
     methods : list of str
@@ -970,7 +970,7 @@ def write_figures(out, cells: list[dict], manifest: dict, methods: list[str], qu
     out : str or Path
         The results folder (figures go to ``out/figures``).
     cells : list of dict
-        Per-cell summaries of :func:`benchmarks.report.summarize_run` (the rows of
+        Per-cell summaries of :func:`benchmarks.report.core.summarize_run` (the rows of
         ``per_horizon.csv``, with their per-fold values for ``fig_per_user``).
     manifest : dict
         The run's ``manifest.json``.

@@ -1,8 +1,8 @@
 """``dvbench score SUBMISSION``: forecasts made outside the registry, scored as a run's are.
 
-The submission (:mod:`benchmarks.submission`) is checked against the windows of its
-protocol, rebuilt from the dataset (:func:`benchmarks.windows_export.fold_windows`),
-scored fold by fold with :func:`benchmarks.jobs.score_forecasts`, so its rows are the
+The submission (:mod:`benchmarks.external.submission`) is checked against the windows of its
+protocol, rebuilt from the dataset (:func:`benchmarks.external.windows.fold_windows`),
+scored fold by fold with :func:`benchmarks.run.jobs.score_forecasts`, so its rows are the
 rows a run writes, and put beside the methods of a finished run (``--against DIR``)
 in a new results folder::
 
@@ -10,8 +10,8 @@ in a new results folder::
     OUT/manifest.json                  that run's manifest, the submission added (method_info, "submission")
     OUT/jobs/<name>/<fold>.csv         the submission's rows per fold
     OUT/samples/<method>/<fold>.npz    the submission's sample predictions, the others' copied
-    OUT/leakage.md                     the leakage checks (:mod:`benchmarks.leakage`)
-    OUT/summary.md, tables/, figures/  :func:`benchmarks.report.write_report`, with the submission's
+    OUT/leakage.md                     the leakage checks (:mod:`benchmarks.external.leakage`)
+    OUT/summary.md, tables/, figures/  :func:`benchmarks.report.core.write_report`, with the submission's
                                        section (how much was scored, the checks) at the end of summary.md
 
 The protocol comes from ``--windows EXPORT.json``, else the submission's sidecar, else
@@ -34,13 +34,13 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .config import ConfigError, parse_horizons
-from .jobs import prediction_sample, score_forecasts
+from ..config import ConfigError, parse_horizons
+from ..run.jobs import prediction_sample, score_forecasts
 from .leakage import diagnose, diagnostics_markdown, window_measures
-from .report import ReportError, load_run, write_report
-from .results import atomic_write_bytes, atomic_write_text, job_paths, metrics_csv_text, safe_name, sort_key
+from ..report.core import ReportError, load_run, write_report
+from ..results import atomic_write_bytes, atomic_write_text, job_paths, metrics_csv_text, safe_name, sort_key
 from .submission import SubmissionError, read_meta, read_submission  # noqa: F401  (SubmissionError re-exported)
-from .windows_export import export_protocol, fold_windows, load_trials, read_export
+from .windows import export_protocol, fold_windows, load_trials, read_export
 
 
 @dataclass
@@ -50,7 +50,7 @@ class ScoreContext:
     Attributes
     ----------
     protocol : dict
-        Made again from the data (:func:`~benchmarks.windows_export.export_protocol`).
+        Made again from the data (:func:`~benchmarks.external.windows.export_protocol`).
     protocol_source : str
         Where its settings came from.
     spec : str
@@ -211,11 +211,11 @@ def score_rows(sub, ctx: ScoreContext) -> tuple[list, dict, list]:
     Returns
     -------
     rows : list of dict
-        ``metrics.csv`` rows (:func:`benchmarks.jobs.score_forecasts`).
+        ``metrics.csv`` rows (:func:`benchmarks.run.jobs.score_forecasts`).
     samples : dict
-        Fold -> :func:`benchmarks.jobs.prediction_sample`.
+        Fold -> :func:`benchmarks.run.jobs.prediction_sample`.
     parts : list of dict
-        :func:`benchmarks.leakage.window_measures` per fold.
+        :func:`benchmarks.external.leakage.window_measures` per fold.
     """
     trials, fold_of = ctx.trials, dict(ctx.folds)
     train_of = {f["fold"]: f["train_users"] for f in ctx.protocol["folds"]}
@@ -241,7 +241,7 @@ def method_description(sub, diag: dict) -> str:
     ----------
     sub : Submission
     diag : dict
-        :func:`benchmarks.leakage.diagnose`.
+        :func:`benchmarks.external.leakage.diagnose`.
     """
     text = f"external submission {sub.path.name} (sha256 {sub.sha256[:12]})"
     if sub.description:
@@ -271,7 +271,7 @@ def score_manifest(ctx: ScoreContext, sub, diag: dict, seconds: float) -> dict:
     ctx : ScoreContext
     sub : Submission
     diag : dict
-        :func:`benchmarks.leakage.diagnose`.
+        :func:`benchmarks.external.leakage.diagnose`.
     seconds : float
         Time the scoring took.
     """
@@ -308,7 +308,7 @@ def submission_markdown(ctx: ScoreContext, sub, diag: dict) -> str:
     ctx : ScoreContext
     sub : Submission
     diag : dict
-        :func:`benchmarks.leakage.diagnose`.
+        :func:`benchmarks.external.leakage.diagnose`.
     """
     p = ctx.protocol
     n = _scored(sub)
@@ -359,7 +359,7 @@ def write_score(out: Path, ctx: ScoreContext, sub, rows: list, samples: dict, di
     samples : dict
         Fold -> prediction sample.
     diag : dict
-        :func:`benchmarks.leakage.diagnose`.
+        :func:`benchmarks.external.leakage.diagnose`.
     seconds : float
         Time taken so far (for the manifest).
     """

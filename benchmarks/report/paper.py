@@ -3,7 +3,7 @@
 Qin, Feyzabadi, Allan, Burdick, Azizian, "daVinciNet: Joint Prediction of Motion and
 Surgical State in Robot-Assisted Surgery", IROS 2020 (:data:`CITATION`). Its Table II
 (trajectory RMSE, MAE and MAPE per coordinate and ``d`` on JIGSAWS Suturing) and
-Table III (state accuracy) are package data, as printed, in ``benchmarks/reference/``
+Table III (state accuracy) are package data, as printed, in ``benchmarks/report/reference/``
 (:data:`TABLE2_FILE`, :data:`TABLE3_FILE`; see the README there). They are read and
 checked when this module is imported, so a file whose columns or values are not the
 expected ones stops the import with a one-line :class:`PaperReferenceError` naming the
@@ -14,7 +14,7 @@ file and the field, and never reaches a report.
 horizon step 10 (1 s at 10 Hz), MAE and RMSE in mm, MAPE in % (metric ``mape``, the
 paper's mean ``|e / y|``: compared with the suite's ``mape``, never its ``mape_range``),
 accuracy as a fraction like the suite's, and ``n`` = 0 (the paper gives no count). The report
-(:mod:`benchmarks.report`) shows them beside a run whose protocol is the paper's
+(:mod:`benchmarks.report.core`) shows them beside a run whose protocol is the paper's
 (:func:`protocol_mismatch`): JIGSAWS Suturing at 10 Hz, T_obs = 20 and a scored 1 s
 step. They are never summarised: no mean over folds, no CI, no test, never bold.
 """
@@ -27,7 +27,7 @@ from pathlib import Path
 
 from dvbase.forecast import STATE, TRAJECTORY
 
-from .results import METRIC_COLUMNS
+from ..results import METRIC_COLUMNS
 
 CITATION = ('Qin, Feyzabadi, Allan, Burdick, Azizian, "daVinciNet: Joint Prediction of Motion and Surgical '
             'State in Robot-Assisted Surgery", IROS 2020')

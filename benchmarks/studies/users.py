@@ -11,7 +11,7 @@ A learned method (:attr:`~benchmarks.registry.MethodSpec.per_seed`) runs once pe
 seed of ``--seeds``, the others once.
 
 One job per (method, fold, seed, n), fitted and scored by the suite's own
-:func:`benchmarks.jobs.run_job`; the driver writes each job's record atomically::
+:func:`benchmarks.run.jobs.run_job`; the driver writes each job's record atomically::
 
     OUT/study.json                                 options, folds, user orders, failures
     OUT/jobs/<method>/<fold>@n<n>[@seed<k>].json   one job: its users and MAE, or its error
@@ -39,13 +39,13 @@ from matplotlib.ticker import MaxNLocator
 from dvbase.data import Fold, TrialSet
 from dvbase.forecast import TRAJECTORY
 
-from . import registry
-from .config import ConfigError, RunConfig
-from .figures import _colours, _legend_below, _save
-from .jobs import FoldData, Job, job_name, run_job
-from .results import atomic_write_text, check_resume, clean_partial, safe_name
-from .stats import AXIS_MEAN, seed_values
-from .suite import JobProgress, _default_out, _load, _suite_params, louo_folds, resolve_methods
+from .. import registry
+from ..config import ConfigError, RunConfig
+from ..report.figures.core import _colours, _legend_below, _save
+from ..run.jobs import FoldData, Job, job_name, run_job
+from ..results import atomic_write_text, check_resume, clean_partial, safe_name
+from ..report.stats import AXIS_MEAN, seed_values
+from ..run.suite import JobProgress, _default_out, _load, _suite_params, louo_folds, resolve_methods
 
 HORIZONS_S = (0.5, 1.0, 2.0)
 """Lead times scored (s); the steps follow from the dataset's rate."""
@@ -101,7 +101,7 @@ class StudyPlan:
     key : dict
         What a resumed study must agree on.
     progress : bool
-        The job report on stderr (:class:`benchmarks.suite.JobProgress`).
+        The job report on stderr (:class:`benchmarks.run.suite.JobProgress`).
     """
 
     config: RunConfig
@@ -206,7 +206,7 @@ def plan_study(config: RunConfig, max_users: int | None = None, trials: TrialSet
         Use these trials instead of loading ``config.dataset``.
     progress : bool, default True
         The job report on stderr (a bar on a terminal, one line per finished job
-        otherwise; :class:`benchmarks.suite.JobProgress`); False: nothing.
+        otherwise; :class:`benchmarks.run.suite.JobProgress`); False: nothing.
     verbose : bool, default False
         With ``progress``, also each fit's own bars (per epoch, per video frame), when
         jobs run in this process (``dvbench study users -v``).
@@ -276,7 +276,7 @@ def xyz_mae(rows: list, method: str, steps) -> list:
     Parameters
     ----------
     rows : list of dict
-        The rows of :func:`benchmarks.jobs.score_forecasts` (one job: one fold, one seed).
+        The rows of :func:`benchmarks.run.jobs.score_forecasts` (one job: one fold, one seed).
     method : str
     steps : sequence of int
 

@@ -16,7 +16,7 @@ gestures the other tasks have (:data:`MIN_COVERAGE`; on JIGSAWS: Suturing and
 Needle_Passing, not Knot_Tying), and ``hold``, which fits nothing, only its
 ``same`` row.
 
-The study is a run of several tasks (:mod:`benchmarks.multitask`) with those method
+The study is a run of several tasks (:mod:`benchmarks.run.multitask`) with those method
 names, so its folder has every task's results and the cross-task headline; it adds
 ``study.md`` / ``study.csv`` (:func:`study_records`) and
 ``figures/fig_tasks_study.{png,pdf}`` (:func:`fig_tasks_study`).
@@ -31,12 +31,12 @@ import numpy as np
 
 from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 
-from . import registry
-from .config import ConfigError, RunConfig
-from .crosstask import _at, _ratio, load_tasks, records_csv
-from .multitask import TasksPlan, execute_tasks, plan_tasks
-from .results import atomic_write_text
-from .stats import AXIS_MEAN
+from .. import registry
+from ..config import ConfigError, RunConfig
+from ..report.crosstask import _at, _ratio, load_tasks, records_csv
+from ..run.multitask import TasksPlan, execute_tasks, plan_tasks
+from ..results import atomic_write_text
+from ..report.stats import AXIS_MEAN
 
 MODES = ("same", "all", "unseen")
 """The training sets compared, in the table's order."""
@@ -109,17 +109,17 @@ def plan_study_tasks(config: RunConfig, progress: bool = True, verbose: bool = T
         (default :data:`DEFAULT_METHODS`), none of them named with ``@``; ``hold``
         is added when missing, for the ratios.
     progress, verbose : bool
-        As for :func:`benchmarks.suite.plan_run`.
+        As for :func:`benchmarks.run.suite.plan_run`.
 
     Raises
     ------
     ConfigError
         A dataset of one task, a method name with ``@``, or what
-        :func:`benchmarks.multitask.plan_tasks` raises.
+        :func:`benchmarks.run.multitask.plan_tasks` raises.
     """
     from dataclasses import replace
 
-    from .multitask import is_multitask
+    from ..run.multitask import is_multitask
 
     if not is_multitask(config):
         raise ConfigError(f"study tasks needs a folder of task folders (--dataset jigsaws:PATH, PATH the "
@@ -152,7 +152,7 @@ def study_records(per_task: dict) -> list[dict]:
     Parameters
     ----------
     per_task : dict of str to tuple
-        ``{task: (cells, manifest, methods)}`` of :func:`benchmarks.crosstask.load_tasks`.
+        ``{task: (cells, manifest, methods)}`` of :func:`benchmarks.report.crosstask.load_tasks`.
 
     Returns
     -------
@@ -244,7 +244,7 @@ def fig_tasks_study(records: list[dict], seconds: float = 1.0):
     """
     from matplotlib.figure import Figure
 
-    from .plotting import legend_below
+    from ..report.figures.plotting import legend_below
 
     traj = [r for r in records if r["kind"] == TRAJECTORY and r["horizon_s"] == seconds and r["method"] != "hold"
             and math.isfinite(r["ratio_to_hold"])]
@@ -282,7 +282,7 @@ def write_study_report(out, seed: int | None = None) -> list[Path]:
     """The study's tables and figure (``study.md``, ``study.csv``, ``figures/fig_tasks_study.*``).
 
     The task folders' reports and the headline over them are
-    :func:`benchmarks.crosstask.write_tasks_report`'s.
+    :func:`benchmarks.report.crosstask.write_tasks_report`'s.
 
     Parameters
     ----------
@@ -296,7 +296,7 @@ def write_study_report(out, seed: int | None = None) -> list[Path]:
     list of Path
         The files written.
     """
-    from .figures import _save
+    from ..report.figures.core import _save
 
     out = Path(out)
     written = []

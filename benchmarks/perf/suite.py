@@ -34,7 +34,7 @@ EMULATED_USERS = ("H", "I")
 
 def classical_methods() -> list[str]:
     """Registered methods whose predictor is defined in ``dvbase`` (no torch)."""
-    from . import registry
+    from .. import registry
 
     return [s.name for s in registry.all_specs() if getattr(s.factory, "__module__", "").startswith("dvbase")]
 
@@ -66,8 +66,8 @@ def _child(spec: dict) -> dict:
 
     from dvbase.data import make_windows
 
-    from .config import resolve_config
-    from .suite import execute, plan_run
+    from ..config import resolve_config
+    from ..run.suite import execute, plan_run
 
     warnings.simplefilter("ignore")
     config = resolve_config({"dataset": spec["dataset"], "methods": spec["methods"], "preset": spec["preset"],
@@ -92,7 +92,7 @@ def _child(spec: dict) -> dict:
 
 
 def _measure(spec: dict) -> dict:
-    cmd = [sys.executable, "-m", "benchmarks.perf_suite", "--child", json.dumps(spec)]
+    cmd = [sys.executable, "-m", "benchmarks.perf.suite", "--child", json.dumps(spec)]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         raise RuntimeError(f"measured run {spec['label']} failed:\n{r.stderr[-4000:]}")

@@ -30,7 +30,7 @@ from dvbase.metrics import (SEQUENCE_METRICS, classification_scores, reliability
                             trajectory_scores)
 
 from .cache import ModelCache
-from .pooling import (choose_on_validation, mask_to_task, training_data, validation_scores,
+from ..pooling import (choose_on_validation, mask_to_task, training_data, validation_scores,
                       validation_windows)
 
 SAMPLE_STEP_S = 1.0

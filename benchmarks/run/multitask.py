@@ -11,7 +11,7 @@ within the task, as ``dvbench run`` on that task folder alone would, into::
                            names the task)
     OUT/manifest.json      the run's config, the tasks, their status and failed jobs
     OUT/summary.md, tables/tasks_headline.*, figures/fig_tasks_ratio.*
-                           the cross-task headline (:mod:`benchmarks.crosstask`)
+                           the cross-task headline (:mod:`benchmarks.report.crosstask`)
 
 A method may train on the other tasks' trials too (``train_tasks``,
 :mod:`benchmarks.pooling`); it is still scored on one task. A run killed at any point
@@ -26,9 +26,9 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from .config import ConfigError, RunConfig
-from .datasets import DatasetSpecError, load_tasks, task_selection
-from .results import SEED_COLUMN, TASKS_DIR, atomic_write_text, check_resume, metrics_csv_text, read_metrics
+from ..config import ConfigError, RunConfig
+from ..datasets import DatasetSpecError, load_tasks, task_selection
+from ..results import SEED_COLUMN, TASKS_DIR, atomic_write_text, check_resume, metrics_csv_text, read_metrics
 
 log = logging.getLogger("dvbench")
 
@@ -89,7 +89,7 @@ def plan_tasks(config: RunConfig, progress: bool = True, verbose: bool = True, m
     config : RunConfig
         ``config.dataset`` names a folder of task folders (:func:`is_multitask`).
     progress, verbose : bool
-        As for :func:`benchmarks.suite.plan_run`.
+        As for :func:`benchmarks.run.suite.plan_run`.
     methods_of : callable, optional
         ``methods_of(task, loaded) -> list of str``, the methods of one task, given
         every loaded task's TrialSet (default: ``config.methods`` on every task).
@@ -97,7 +97,7 @@ def plan_tasks(config: RunConfig, progress: bool = True, verbose: bool = True, m
     Raises
     ------
     ConfigError
-        What :func:`~benchmarks.suite.plan_run` raises for any task (the message
+        What :func:`~benchmarks.run.suite.plan_run` raises for any task (the message
         names the task), a task folder that cannot be loaded, or a results folder
         that holds another run.
     """
@@ -159,7 +159,7 @@ def execute_tasks(plan: TasksPlan) -> Path:
     """Run every task's plan in turn, then write the run's ``metrics.csv`` and ``manifest.json``.
 
     Each task's folder gets its own files and report as a run of that task alone; the
-    run's folder the cross-task headline (:mod:`benchmarks.crosstask`) unless the
+    run's folder the cross-task headline (:mod:`benchmarks.report.crosstask`) unless the
     config turns the report off.
 
     Returns
@@ -188,7 +188,7 @@ def execute_tasks(plan: TasksPlan) -> Path:
     man["status"] = "complete" if all(t["status"] == "complete" for t in man["tasks"].values()) else "failed"
     atomic_write_text(out / "manifest.json", json.dumps(man, indent=2, default=str) + "\n")
     if plan.config.report and rows:
-        from .crosstask import write_tasks_report
+        from ..report.crosstask import write_tasks_report
 
         write_tasks_report(out, seed=plan.config.seed, quoted=plan.config.quoted, each=False)
     return out

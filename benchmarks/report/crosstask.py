@@ -1,7 +1,7 @@
 """The report of a run of several tasks: one headline table over the tasks, a paired test, a figure.
 
 Each task folder of such a run (``OUT/tasks/<Task>/``) has its own report
-(:func:`benchmarks.report.write_report`). Over them this module writes
+(:func:`benchmarks.report.core.write_report`). Over them this module writes
 
 - ``tables/tasks_headline.{md,csv}``: per task, ``hold``, the best tuned filter and
   the best learned model (trajectory MAE, mean over x1..z2, at 0.5 / 1 / 2 s), the
@@ -33,8 +33,8 @@ import numpy as np
 
 from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 
-from .report import ReportError, load_cells, write_report
-from .results import TASKS_DIR, atomic_write_text
+from .core import ReportError, load_cells, write_report
+from ..results import TASKS_DIR, atomic_write_text
 from .stats import AXIS_MEAN, wilcoxon_p
 
 HEADLINE_S = (0.5, 1.0, 2.0)
@@ -42,7 +42,7 @@ HEADLINE_S = (0.5, 1.0, 2.0)
 TEST_S = 1.0
 """The horizon (s) of the paired tests and of the rows they pair."""
 LEARNED = ("gru", "davincinet")
-"""The families of learned methods (:func:`benchmarks.figures.method_family`)."""
+"""The families of learned methods (:func:`benchmarks.report.figures.core.method_family`)."""
 
 
 def task_folders(out) -> list[str]:
@@ -73,7 +73,7 @@ def is_tasks_run(out) -> bool:
 
 
 def _family(manifest: dict, method: str) -> str:
-    from .figures import method_family  # matplotlib only where a figure is drawn
+    from .figures.core import method_family  # matplotlib only where a figure is drawn
 
     return method_family(manifest, method)
 
@@ -161,7 +161,7 @@ def choose_rows(cells: list[dict], manifest: dict, methods: list[str]) -> dict:
     Parameters
     ----------
     cells : list of dict
-        :func:`benchmarks.report.load_cells` of the task's folder.
+        :func:`benchmarks.report.core.load_cells` of the task's folder.
     manifest : dict
     methods : list of str
         In table order (ties go to the first).
@@ -187,7 +187,7 @@ def headline_records(per_task: dict) -> list[dict]:
     Parameters
     ----------
     per_task : dict of str to tuple
-        ``{task: (cells, manifest, methods)}`` of :func:`benchmarks.report.load_cells`.
+        ``{task: (cells, manifest, methods)}`` of :func:`benchmarks.report.core.load_cells`.
 
     Returns
     -------
@@ -237,7 +237,7 @@ def paired_tests(per_task: dict) -> list[dict]:
     learned trajectory row against the best filter on the ratio to that user's
     ``hold`` MAE, and the best learned state forecaster against the best Markov
     model on accuracy. A two-sided Wilcoxon signed-rank test
-    (:func:`benchmarks.stats.wilcoxon_p`) over all the pairs.
+    (:func:`benchmarks.report.stats.wilcoxon_p`) over all the pairs.
 
     Returns
     -------
@@ -397,8 +397,8 @@ def fig_tasks_ratio(per_task: dict):
     """
     from matplotlib.figure import Figure
 
-    from .figures import _label, family_styles
-    from .plotting import legend_below
+    from .figures.core import _label, family_styles
+    from .figures.plotting import legend_below
 
     curves = ratio_curves(per_task)
     tasks = [t for t, c in curves.items() if c]
@@ -447,7 +447,7 @@ def write_tasks_report(out, seed: int | None = None, quoted: bool = True, each: 
     seed : int, optional
         Bootstrap seed (each task run's seed by default).
     quoted : bool, default True
-        As for :func:`benchmarks.report.write_report`, for each task's report.
+        As for :func:`benchmarks.report.core.write_report`, for each task's report.
     each : bool, default True
         Also (re)write each task folder's own report.
 
@@ -461,7 +461,7 @@ def write_tasks_report(out, seed: int | None = None, quoted: bool = True, each: 
     ReportError
         ``out`` holds no run of several tasks, or no task of it has results.
     """
-    from .figures import _save
+    from .figures.core import _save
 
     out = Path(out)
     tasks = task_folders(out)

@@ -7,12 +7,12 @@
 - ``fig_state_reliability``: the state forecasts' reliability diagram at 1 s (the
   share of correct top-label forecasts per confidence bin, pooled over every fold);
 - (``fig_conformal_sample``, a method's own 95 % regions beside those of its
-  ``conformal(...)`` wrapper, is drawn by :mod:`benchmarks.figures` from
+  ``conformal(...)`` wrapper, is drawn by :mod:`benchmarks.report.figures.core` from
   :func:`conformal_pairs`.)
 
 The coverage curves come from the ``coverage{LL}`` rows of ``per_horizon.csv``
 (variables ``arm1``, ``arm2``), the reliability bins from every job's sample
-(``rel_count``, ``rel_conf``, ``rel_correct`` of :func:`benchmarks.jobs.prediction_sample`).
+(``rel_count``, ``rel_conf``, ``rel_correct`` of :func:`benchmarks.run.jobs.prediction_sample`).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from dvbase.forecast import STATE, TRAJECTORY
 from dvbase.metrics import ReliabilityBins
 
 from .plotting import colours, legend_below
-from .results import is_oracle, sample_path
+from ...results import is_oracle, sample_path
 
 LEVELS = (50, 80, 90, 95, 99)
 """Nominal levels (%) of the ``coverage{LL}`` rows."""

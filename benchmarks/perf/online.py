@@ -36,7 +36,7 @@ def _fit_small(method: str, seed: int, backbone: str = "small-cnn"):
     from davincinet.training import limit_threads
     from dvbase.data.synthetic import make_synthetic
 
-    from . import registry
+    from .. import registry
 
     limit_threads()
     data = make_synthetic(n_users=3, trials_per_user=1, seed=seed, cycles=(4, 4), image_size=128)
@@ -142,7 +142,7 @@ def measure(method: str, ticks: int = 300, dtype: str = "float64", seed: int = 0
     from davincinet.online import OnlinePredictor
     from davincinet.recognizer import RNNFilter
 
-    from . import registry
+    from .. import registry
 
     if issubclass(registry.get(method).factory, RNNFilter):  # rnn-filter, tcn-filter
         return _measure_recognizer(method, ticks, dtype, seed)
@@ -166,7 +166,7 @@ def _measure_recognizer(method: str, ticks: int, dtype: str, seed: int) -> dict:
     from davincinet.training import limit_threads
     from dvbase.data.synthetic import make_synthetic
 
-    from . import registry
+    from .. import registry
 
     limit_threads()
     data = make_synthetic(n_users=3, trials_per_user=1, seed=seed, cycles=(4, 4), video=False)
