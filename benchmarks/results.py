@@ -28,6 +28,7 @@ import io
 import os
 import re
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -35,10 +36,37 @@ import numpy as np
 METRIC_COLUMNS = ("dataset", "method", "task", "fold", "horizon_step", "horizon_s", "variable",
                   "metric", "value", "n")
 SEED_COLUMN = "seed"
+"""The column a run with ``--seeds`` adds: the job's ``random_state``, empty for a method run once."""
 TASKS_DIR = "tasks"
 """The folder of a run of several tasks that holds one results folder per task."""
-"""The column a run with ``--seeds`` adds: the job's ``random_state``, empty for a method run once."""
 SEEDED_METRIC_COLUMNS = METRIC_COLUMNS[:4] + (SEED_COLUMN,) + METRIC_COLUMNS[4:]
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What a run returns (:func:`benchmarks.run.execute`): the results folder and its final manifest.
+
+    ``os.fspath(result)`` is the folder, so ``Path(result) / "metrics.csv"`` works as it
+    did when a run returned the folder. The report is a separate step on ``result.out``.
+
+    Attributes
+    ----------
+    out : Path
+        The results folder (``metrics.csv``, ``manifest.json``, ``jobs/``).
+    manifest : dict
+        ``manifest.json`` as written (see :mod:`benchmarks.run.suite`).
+    """
+
+    out: Path
+    manifest: dict
+
+    @property
+    def failed(self) -> dict:
+        """Name of each job that raised -> its traceback (empty when none did)."""
+        return self.manifest.get("failed", {})
+
+    def __fspath__(self) -> str:
+        return str(self.out)
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

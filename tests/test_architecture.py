@@ -78,6 +78,56 @@ def imports_of(module: str) -> set[str]:
 GRAPH = {m: imports_of(m) for m in MODULES}
 
 
+def package_of(module: str) -> str:
+    """The package a module belongs to: itself for a package's ``__init__``, else its parent."""
+    return module if MODULES[module].name == "__init__.py" else module.rpartition(".")[0]
+
+
+def _is_private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__")
+
+
+def private_imports(module: str, source: str | None = None) -> list[str]:
+    """What ``module`` imports that is private to another package: ``_name`` of a module, or a ``_module``.
+
+    A name with one leading underscore, or a module whose own name has one, belongs to
+    the package that holds it; a module of that package (or of a package inside it) may
+    import it, no other may. ``source``: check this text as if it were the module's.
+    """
+    path = MODULES[module]
+    tree = ast.parse(path.read_text() if source is None else source, filename=str(path))
+    mine = package_of(module)
+
+    def foreign(owner: str) -> bool:
+        return owner != mine and not mine.startswith(owner + ".")
+
+    bad = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                parts = mine.split(".")
+                base = ".".join(parts[:len(parts) - node.level + 1])
+                base = f"{base}.{node.module}" if node.module else base
+            else:
+                base = node.module
+            for a in node.names:
+                sub = f"{base}.{a.name}"
+                if sub in MODULES:  # from package import _module
+                    owner, private = base, _is_private(a.name)
+                elif base in MODULES:  # from module import _name; or any name of a _module
+                    owner = package_of(base)
+                    private = _is_private(a.name) or _is_private(base.rpartition(".")[2])
+                else:
+                    continue
+                if private and foreign(owner):
+                    bad.append(f"{module} imports {a.name} from {base}")
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name in MODULES and _is_private(a.name.rpartition(".")[2]) and foreign(a.name.rpartition(".")[0]):
+                    bad.append(f"{module} imports {a.name}")
+    return bad
+
+
 def _cycle_through(start: str, graph: dict) -> list[str] | None:
     """A path start -> ... -> start in ``graph``, or None."""
     stack, seen = [(start, [start])], set()
@@ -159,7 +209,7 @@ def redraw(text: str) -> str:
 def test_the_graph_sees_imports_at_every_level():
     assert "benchmarks.results" in GRAPH["benchmarks.run.suite"]  # from .results import ... (module level)
     assert "benchmarks.registry" in GRAPH["benchmarks.cli"]  # from . import registry
-    assert "benchmarks.run.suite" in GRAPH["benchmarks.cli"]  # inside _cmd_run
+    assert "benchmarks.run.suite" in GRAPH["benchmarks._commands"]  # inside cmd_run
     assert "dvbase.data.synthetic" in GRAPH["benchmarks.perf.online"]  # inside _fit_small
     assert "dvbase.data" in GRAPH["benchmarks.run.suite"]  # a package's names
     assert _cycle_through("a", {"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
@@ -178,6 +228,30 @@ def test_each_layer_imports_only_the_layers_below_it(pkg):
                  if _layer(b) != pkg and _layer(b) not in MAY_IMPORT[pkg])
     assert not bad, f"{pkg} may import only {sorted(MAY_IMPORT[pkg]) or 'itself'}: " + ", ".join(
         f"{a} imports {b}" for a, b in bad)
+
+
+def test_no_module_imports_a_private_name_of_another_package():
+    bad = [b for m in sorted(MODULES) for b in private_imports(m)]
+    assert not bad, "private to another package: " + "; ".join(bad)
+
+
+def test_the_private_import_check_sees_names_and_modules():
+    assert private_imports("benchmarks.run.suite", "from ._pooled import pooled_key\nfrom . import _provenance\n") == []
+    assert private_imports("benchmarks.studies.users", "from ..run._pooled import pooled_key\n") == [
+        "benchmarks.studies.users imports pooled_key from benchmarks.run._pooled"]
+    assert private_imports("benchmarks.studies.users", "from ..run import _provenance\n") == [
+        "benchmarks.studies.users imports _provenance from benchmarks.run"]
+    assert private_imports("benchmarks.studies.users", "from ..run.suite import _manifest, plan_run\n") == [
+        "benchmarks.studies.users imports _manifest from benchmarks.run.suite"]
+    assert private_imports("benchmarks.run.multitask", "from .suite import _manifest\n") == []  # its own package
+
+
+def test_importing_the_run_stage_imports_no_plotting():
+    import subprocess
+
+    code = "import sys, benchmarks.run; print(sorted(m for m in sys.modules if m.split('.')[0] == 'matplotlib'))"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True)
+    assert r.stdout.strip() == "[]", f"import benchmarks.run imports matplotlib: {r.stdout.strip()[:200]}"
 
 
 def test_the_page_draws_the_import_graph_of_the_code():

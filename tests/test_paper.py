@@ -311,10 +311,10 @@ def test_a_synthetic_run_carries_no_quoted_rows(tmp_path, monkeypatch):
     _has_no_quoted(out)
     assert json.loads((out / "manifest.json").read_text())["config"]["quoted"] is True
     # --no-quoted reaches the report of the run
-    import benchmarks.run.suite
+    import benchmarks.report
 
     seen = {}
-    monkeypatch.setattr(benchmarks.run.suite, "write_report", lambda out, **kw: seen.update(kw))
+    monkeypatch.setattr(benchmarks.report, "write_report", lambda out, **kw: seen.update(kw))
     assert main(["run", "-q", "--config", str(tmp_path / "c.toml"), "--methods", "hold", "--folds", "B",
                  "--horizons", "10", "--no-quoted", "--out", str(tmp_path / "off")]) == 0
     assert seen == {"seed": 0, "quoted": False}

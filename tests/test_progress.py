@@ -14,7 +14,8 @@ from test_suite_fakes import fake_methods
 
 from benchmarks.cli import main
 from benchmarks.config import resolve_config
-from benchmarks.run.suite import JobProgress, format_duration, plan_run
+from benchmarks.run.progress import JobProgress, format_duration
+from benchmarks.run.suite import plan_run
 
 JOB_LINE = re.compile(r"^\[(\d+)/(\d+)\] (\S+) (ok|FAILED) \d+\.\d s \((ETA .+|done in .+)\)(: .+)?$")
 

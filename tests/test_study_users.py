@@ -66,7 +66,7 @@ def test_writes_csv_table_and_figure(study):
 def test_subsets_are_nested_and_never_hold_the_validation_or_test_user(study, config_file):
     recs = _records(study)
     assert len(recs) == len(METHODS) * len(FOLDS) * 2
-    trials = su._load(resolve_config({}, config_file))
+    trials = su.load_config_trials(resolve_config({}, config_file))
     folds = {f.test_user: f for f in leave_one_user_out(trials, validation=True, seed=0)}
     for rec in recs.values():
         fold = folds[rec["fold"]]

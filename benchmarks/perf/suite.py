@@ -77,9 +77,8 @@ def _child(spec: dict) -> dict:
     plan = plan_run(config, progress=False)
     if spec["emulate"]:
         plan = plan_run(config, trials=emulate_full_suturing(plan.trials), progress=False)
-    out = execute(plan)
+    man = execute(plan).manifest
     wall = time.perf_counter() - t0
-    man = json.loads((out / "manifest.json").read_text())
     me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     rss = max(me.ru_maxrss, kids.ru_maxrss) / 1024
     cpu = me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime

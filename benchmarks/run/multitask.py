@@ -28,7 +28,7 @@ from pathlib import Path
 
 from ..config import ConfigError, RunConfig
 from ..datasets import DatasetSpecError, load_tasks, task_selection
-from ..results import SEED_COLUMN, TASKS_DIR, atomic_write_text, check_resume, metrics_csv_text, read_metrics
+from ..results import SEED_COLUMN, RunResult, TASKS_DIR, atomic_write_text, check_resume, metrics_csv_text, read_metrics
 
 log = logging.getLogger("dvbench")
 
@@ -104,7 +104,7 @@ def plan_tasks(config: RunConfig, progress: bool = True, verbose: bool = True, m
     from dvbase.data import DataFormatError
     from dvbase.data.jigsaws import task_folders
 
-    from .suite import _default_out, _holds_run, plan_run
+    from .suite import default_out, holds_run, plan_run
 
     try:
         root, tasks = task_selection(config.dataset)
@@ -115,7 +115,7 @@ def plan_tasks(config: RunConfig, progress: bool = True, verbose: bool = True, m
         loaded = load_tasks(root, wanted, rate_hz=config.rate_hz)
     except (DataFormatError, OSError, ValueError) as e:
         raise ConfigError(f"cannot load dataset {config.dataset!r}: {e}".replace("\n", " ")) from None
-    out = Path(config.out) if config.out else _default_out(config.preset)
+    out = Path(config.out) if config.out else default_out(config.preset)
     plans = {}
     for task in tasks:
         cfg = replace(config, dataset=f"jigsaws:{Path(root) / task}", out=str(out / TASKS_DIR / task),
@@ -128,13 +128,13 @@ def plan_tasks(config: RunConfig, progress: bool = True, verbose: bool = True, m
         except ConfigError as e:
             raise ConfigError(f"task {task}: {e}") from None
     resume_key = {"tasks": list(tasks), **{t: p.resume_key for t, p in plans.items()}}
-    if _holds_run(out) or (out / TASKS_DIR).is_dir():
+    if holds_run(out) or (out / TASKS_DIR).is_dir():
         check_resume(out, resume_key, resume=config.resume)
     return TasksPlan(config, root, out, plans, resume_key)
 
 
 def _manifest(plan: TasksPlan, status: str, t0: float, source: dict) -> dict:
-    from .suite import _host, _versions
+    from . import _provenance as provenance
 
     tasks, failed = {}, {}
     for task, p in plan.plans.items():
@@ -151,27 +151,28 @@ def _manifest(plan: TasksPlan, status: str, t0: float, source: dict) -> dict:
             "methods": plan.methods, "tasks": tasks, "seed": plan.config.seed,
             **({"seeds": plan.config.seeds} if plan.config.seeds is not None else {}),
             "jobs_total": len(plan.jobs), "jobs_done": sum(t["jobs_done"] for t in tasks.values()),
-            "versions": _versions(), **source, "host": _host(),
+            "versions": provenance.versions(), **source, "host": provenance.host(),
             "timings_s": {"this_execution": round(time.time() - t0, 3)}, "failed": failed}
 
 
-def execute_tasks(plan: TasksPlan) -> Path:
+def execute_tasks(plan: TasksPlan) -> RunResult:
     """Run every task's plan in turn, then write the run's ``metrics.csv`` and ``manifest.json``.
 
-    Each task's folder gets its own files and report as a run of that task alone; the
-    run's folder the cross-task headline (:mod:`benchmarks.report.crosstask`) unless the
-    config turns the report off.
+    Each task's folder gets its own files as a run of that task alone. The report is a
+    separate step: :func:`benchmarks.report.crosstask.write_tasks_report` writes each
+    task's and the cross-task headline.
 
     Returns
     -------
-    Path
-        The results folder; its manifest's ``failed`` names the failed jobs as
+    RunResult
+        The results folder and its manifest, whose ``failed`` names the failed jobs as
         ``Task:method/fold``.
     """
-    from .suite import _source_state, execute
+    from . import _provenance as provenance
+    from .suite import execute
 
     t0 = time.time()
-    source = _source_state()
+    source = provenance.source_state()
     out = plan.out
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "manifest.json",
@@ -187,8 +188,4 @@ def execute_tasks(plan: TasksPlan) -> Path:
     man = _manifest(plan, "running", t0, source)
     man["status"] = "complete" if all(t["status"] == "complete" for t in man["tasks"].values()) else "failed"
     atomic_write_text(out / "manifest.json", json.dumps(man, indent=2, default=str) + "\n")
-    if plan.config.report and rows:
-        from ..report.crosstask import write_tasks_report
-
-        write_tasks_report(out, seed=plan.config.seed, quoted=plan.config.quoted, each=False)
-    return out
+    return RunResult(out, json.loads(json.dumps(man, default=str)))

@@ -37,11 +37,6 @@ import inspect
 import io
 import json
 import logging
-import os
-import platform
-import resource
-import socket
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -58,57 +53,18 @@ from ..config import ConfigError, RunConfig, resolve_config  # noqa: F401  (re-e
 from ..datasets import DatasetSpecError, load_dataset
 from .executors import make_executor
 from .jobs import FoldData, Job, JobResult
-from ..pooling import SAME, UNSEEN, candidates, check_pooling, check_train_tasks
+from . import _provenance as provenance
+from ._pooled import fold_other_tasks, fold_valid_other_tasks, method_train_tasks, pooled_key
+from .progress import JobProgress
+from ..pooling import SAME, UNSEEN, candidates, check_pooling
 from ..pooling import label as pooling_label
-from ..report.core import write_report
-from ..results import (atomic_write_bytes, atomic_write_text, check_resume, clean_partial, collect_rows, job_paths,
+from ..results import (RunResult, atomic_write_bytes, atomic_write_text, check_resume, clean_partial, collect_rows, job_paths,
                       metrics_csv_text, sort_key)
 
 log = logging.getLogger("dvbench")
 
 # options that change where and how fast a run goes, not its results
 _NOT_RESULTS = ("jobs", "executor", "out", "cache_dir", "resume", "report", "quoted")
-
-
-# --------------------------------------------------------------------------- facts
-def _versions() -> dict:
-    import importlib.metadata as md
-
-    out = {"python": platform.python_version()}
-    for dist in ("dvbench", "numpy", "scipy", "scikit-learn", "filterpy", "hmmlearn", "torch",
-                 "opencv-python-headless", "matplotlib", "joblib", "distributed", "tqdm"):
-        try:
-            out[dist] = md.version(dist)
-        except md.PackageNotFoundError:
-            out[dist] = None
-    return out
-
-
-def _git(*args) -> str | None:
-    try:
-        here = Path(__file__).resolve().parent
-        r = subprocess.run(["git", *args], cwd=here, capture_output=True, text=True, timeout=5)
-        return r.stdout.strip() if r.returncode == 0 else None
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
-def _git_commit() -> str | None:
-    return _git("rev-parse", "HEAD") or None
-
-
-def _host() -> dict:
-    return {"hostname": socket.gethostname(), "platform": platform.platform(),
-            "cpus": os.cpu_count(), "python": sys.executable}
-
-
-def _peak_rss_mb() -> float:
-    """Peak resident memory of this process (the jobs' too when they run here), MiB.
-
-    Worker processes are not counted: ``dvbench perf suite`` measures them.
-    """
-    scale = 1 / 1024 if sys.platform != "darwin" else 1 / 1024 ** 2  # ru_maxrss: KiB on Linux
-    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * scale, 1)
 
 
 # --------------------------------------------------------------------------- planning
@@ -186,7 +142,18 @@ def resolve_methods(config: RunConfig, trials) -> list[str]:
     return [s.name for s in registry.all_specs() if s.default and not missing(s)]
 
 
-def _load(config: RunConfig) -> TrialSet:
+def load_config_trials(config: RunConfig) -> TrialSet:
+    """The trials of ``config.dataset`` (the synthetic set with ``config.synthetic``'s options).
+
+    Parameters
+    ----------
+    config : RunConfig
+
+    Raises
+    ------
+    ConfigError
+        An unknown ``[synthetic]`` option, or a dataset spec or folder that cannot be read.
+    """
     from dvbase.data.synthetic import make_synthetic
 
     allowed = [p for p in inspect.signature(make_synthetic).parameters if p != "rate_hz"]
@@ -201,7 +168,7 @@ def _load(config: RunConfig) -> TrialSet:
         raise ConfigError(f"cannot load dataset {config.dataset!r}: {e}".replace("\n", " ")) from None
 
 
-def _suite_params(spec, config: RunConfig, parallel: bool, progress: bool, seed: int | None = None) -> dict:
+def job_params(spec, config: RunConfig, parallel: bool, progress: bool, seed: int | None = None) -> dict:
     """Constructor arguments of a method in this run.
 
     Where the predictor has them and ``method_params`` does not set them, the run
@@ -210,6 +177,22 @@ def _suite_params(spec, config: RunConfig, parallel: bool, progress: bool, seed:
     here, off in workers) over the preset's values, and ``t_obs`` and ``horizon`` (the run's window and
     longest horizon) unless the preset sets them. A wrapper's ``estimator`` is its
     wrapped method made in the same way (with that method's ``method_params``).
+
+    Parameters
+    ----------
+    spec : MethodSpec
+    config : RunConfig
+    parallel : bool
+        Jobs run in workers (their bars are off).
+    progress : bool
+        The bars inside the job.
+    seed : int, optional
+        The job's seed (one of ``--seeds``); default ``config.seed``.
+
+    Raises
+    ------
+    ConfigError
+        ``method_params`` names a parameter the method does not have.
     """
     params = spec.params(config.preset)
     overrides = dict(config.method_params.get(spec.name, {}))
@@ -217,7 +200,7 @@ def _suite_params(spec, config: RunConfig, parallel: bool, progress: bool, seed:
     if spec.inner is not None and "estimator" not in overrides:
         # a wrapper (conformal(NAME)): the wrapped method with its own run settings
         inner = registry.get(spec.inner)
-        params["estimator"] = inner.factory(**_suite_params(inner, config, parallel, progress, seed))
+        params["estimator"] = inner.factory(**job_params(inner, config, parallel, progress, seed))
     try:
         have = spec.factory(**params).get_params(deep=False)
     except Exception:  # a broken method: its jobs fail (and are recorded), the others run
@@ -234,27 +217,6 @@ def _suite_params(spec, config: RunConfig, parallel: bool, progress: bool, seed:
     out = {**{k: v for k, v in windows.items() if k in have}, **params,
            **{k: v for k, v in run.items() if k in have}, **overrides}
     return out
-
-
-def method_train_tasks(spec, config: RunConfig):
-    """The tasks a method trains on: its name's (``NAME@all``), its ``method_params``', else the run's.
-
-    Parameters
-    ----------
-    spec : MethodSpec
-    config : RunConfig
-
-    Returns
-    -------
-    str or tuple of str
-        A :func:`benchmarks.pooling.check_train_tasks` value.
-    """
-    if spec.train_tasks is not None:
-        return spec.train_tasks
-    given = config.method_params.get(spec.name, {}).get("train_tasks")
-    if given is not None:
-        return check_train_tasks(given, f"[method_params.{spec.name}] train_tasks")
-    return check_train_tasks(config.train_tasks)
 
 
 def unlabeled_skips(methods: list, trials: TrialSet) -> list:
@@ -275,49 +237,28 @@ def unlabeled_skips(methods: list, trials: TrialSet) -> list:
     return [m for m in methods if set(registry.get(m).tasks) <= {STATE, ESTIMATE}]
 
 
-def fold_other_tasks(fold, others: dict) -> dict:
-    """The other tasks' trials a pooled fit of ``fold`` may train on: all but its held-out and validation users.
+def default_out(preset: str) -> Path:
+    """``runs/DATE-PRESET``, numbered (``-2``, ``-3``, ...) when a run is there already.
 
     Parameters
     ----------
-    fold : Fold
-    others : dict of str to TrialSet
+    preset : str
     """
-    out = {}
-    for task, ts in others.items():
-        leave = [u for u in (fold.test_user, fold.valid_user) if u is not None and u in ts.users()]
-        out[task] = ts.select(exclude=leave) if leave else ts
-    return out
-
-
-def fold_valid_other_tasks(fold, others: dict) -> dict:
-    """The validation user's trials of the other tasks (where a fit on them alone validates, ``unseen``).
-
-    Parameters
-    ----------
-    fold : Fold
-    others : dict of str to TrialSet
-
-    Returns
-    -------
-    dict of str to TrialSet
-        Only the tasks that hold a trial of that user.
-    """
-    if fold.valid_user is None:
-        return {}
-    return {task: ts.select(users=[fold.valid_user]) for task, ts in others.items() if fold.valid_user in ts.users()}
-
-
-def _default_out(preset: str) -> Path:
     base = Path("runs") / f"{time.strftime('%Y-%m-%d')}-{preset}"
     out, k = base, 1
-    while _holds_run(out):
+    while holds_run(out):
         k += 1
         out = base.with_name(f"{base.name}-{k}")
     return out
 
 
-def _holds_run(out: Path) -> bool:
+def holds_run(out: Path) -> bool:
+    """Whether folder ``out`` holds (part of) a run: a manifest or job files.
+
+    Parameters
+    ----------
+    out : Path
+    """
     return (out / "manifest.json").exists() or (out / "jobs").is_dir()
 
 
@@ -388,7 +329,7 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
         run.
     """
     if trials is None:
-        trials = _load(config)
+        trials = load_config_trials(config)
     methods = resolve_methods(config, trials)
     skipped = unlabeled_skips(methods, trials)
     methods = [m for m in methods if m not in skipped]
@@ -406,7 +347,7 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
         spec = registry.get(name)
         # a learned method runs once per seed of --seeds, the others once (seed None)
         seeds = list(config.seeds) if config.seeds is not None and spec.per_seed else [None]
-        params_of = {s: _suite_params(spec, config, parallel, progress and verbose, seed=s) for s in seeds}
+        params_of = {s: job_params(spec, config, parallel, progress and verbose, seed=s) for s in seeds}
         keyed_of = {s: {k: v for k, v in p.items() if k not in IGNORED_PARAMS} for s, p in params_of.items()}
         params, keyed = params_of[seeds[0]], keyed_of[seeds[0]]  # what the manifest shows
         code = code_fingerprint(spec.factory)
@@ -443,7 +384,7 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
                         "params": keyed_of[seed], "train": [t.trial_id for t in fold.train],
                         "valid": [t.trial_id for t in fold.valid] if fold.valid is not None else None,
                         "code": code}
-                keyed = [(lb, ot, _pooled_key(base, fold_others, fold.test_user, ot, lb == UNSEEN,
+                keyed = [(lb, ot, pooled_key(base, fold_others, fold.test_user, ot, lb == UNSEEN,
                                               fold_valid_others)) for lb, ot in fits]
                 if len(keyed) == 1:
                     jobs.append(Job(name, fold.test_user, spec.factory, params_of[seed], keyed[0][2], trials.name,
@@ -467,163 +408,15 @@ def plan_run(config: RunConfig, trials: TrialSet | None = None, progress: bool =
         resume_key["method_train_tasks"] = pooled
     resume_key = json.loads(json.dumps(canonical(resume_key)))
 
-    out = Path(config.out) if config.out else _default_out(config.preset)
-    if _holds_run(out):
+    out = Path(config.out) if config.out else default_out(config.preset)
+    if holds_run(out):
         check_resume(out, resume_key, resume=config.resume)
     cache_dir = Path(config.cache_dir) if config.cache_dir else out / "cache"
     return RunPlan(config, trials, methods, folds, jobs, out, cache_dir, info, resume_key, progress,
                    fold_others, skipped, task, fold_valid_others)
 
 
-def _pooled_key(base: dict, fold_others: dict | None, user: str, other_tasks: tuple, unseen: bool = False,
-                fold_valid_others: dict | None = None) -> str:
-    """The cache key of a fit on ``base``'s training trials plus those of ``other_tasks``.
-
-    Without other tasks it is the key of a run of one task, so such a run's cache serves it.
-    ``unseen``: on the other tasks' trials alone, validated on the validation user's trials of them.
-    """
-    if not other_tasks:
-        return cache_key(base)
-    extra = [fold_others[user][t] for t in other_tasks]
-    if unseen:
-        valid = [fold_valid_others[user][t] for t in other_tasks if t in fold_valid_others[user]]
-        return cache_key({**base, "train": [t.trial_id for ts in extra for t in ts],
-                          "valid": [t.trial_id for ts in valid for t in ts], "train_tasks": list(other_tasks),
-                          "unseen": True, "others": [ts.fingerprint() for ts in extra + valid]})
-    return cache_key({**base, "train": base["train"] + [t.trial_id for ts in extra for t in ts],
-                      "train_tasks": list(other_tasks), "others": [ts.fingerprint() for ts in extra]})
-
-
-# --------------------------------------------------------------------------- progress
-def stderr_is_terminal() -> bool:
-    """Whether ``sys.stderr`` is a terminal now (not a file, a pipe or a captured stream)."""
-    return _is_terminal(sys.stderr)
-
-
-def _is_terminal(stream) -> bool:
-    try:
-        return bool(stream.isatty())
-    except (AttributeError, ValueError, OSError):  # no such stream, or a closed one
-        return False
-
-
-def format_duration(seconds: float) -> str:
-    """A duration as a log line shows it: ``"40 s"``, ``"14 min"``, ``"2 h 05 min"``."""
-    s = max(0.0, float(seconds))
-    if s < 59.5:
-        return f"{s:.0f} s"
-    minutes = int(round(s / 60))
-    if minutes < 60:
-        return f"{minutes} min"
-    return f"{minutes // 60} h {minutes % 60:02d} min"
-
-
-class JobProgress:
-    """The report of a run's jobs: one tqdm bar on a terminal, one plain line per job otherwise.
-
-    On a terminal the bar shows the job running (when jobs run in this process) or
-    just finished, and tqdm's ETA. Elsewhere (``dvbench run > log 2>&1``, a pipe, a
-    captured stream) there is no bar, whose carriage-return updates would fill the
-    log: each finished job writes one line and flushes it at once::
-
-        [12/64] gru/B/seed0 ok 21.3 s (ETA 14 min)
-        [13/64] kf-cv/C FAILED 0.4 s (ETA 13 min): RuntimeError: ...
-
-    The ETA is the wall time per job finished so far in this execution, times the
-    jobs left; the last line says how long the execution took instead.
-
-    Parameters
-    ----------
-    total : int
-        Jobs of the run (or study).
-    done : int, default 0
-        Of them, finished before this execution (a resumed run).
-    enabled : bool, default True
-        False: nothing at all (``-q``).
-    stream : file, optional
-        Where to write; default ``sys.stderr`` as it is when the report starts.
-    terminal : bool, optional
-        A bar (True) or lines (False); default: whether ``stream`` is a terminal.
-    label : str, optional
-        Written before the count, ``[Suturing 12/64]`` (the task of a run of several).
-    """
-
-    def __init__(self, total: int, done: int = 0, enabled: bool = True, stream=None,
-                 terminal: bool | None = None, label: str | None = None):
-        self.stream = sys.stderr if stream is None else stream
-        self.total, self.n, self.enabled = int(total), int(done), bool(enabled)
-        self.terminal = _is_terminal(self.stream) if terminal is None else bool(terminal)
-        self._t0, self._finished = time.perf_counter(), 0
-        self.bar = None
-        self.label = f"{label} " if label else ""
-        if self.enabled and self.terminal:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=self.total, initial=self.n, desc=f"{self.label}jobs", unit="job", file=self.stream,
-                            dynamic_ncols=True)
-
-    def start(self, name: str) -> None:
-        """Job ``name`` starts (called where jobs run one at a time, in this process)."""
-        if self.bar is not None:
-            self.bar.set_postfix_str(f"{name} running")
-
-    def finish(self, name: str, ok: bool, seconds: float | None = None, error: str | None = None) -> None:
-        """Count a finished job: advance the bar, or write and flush its line.
-
-        Parameters
-        ----------
-        name : str
-            The job's name (``method/fold``, ``method/fold/seedK``).
-        ok : bool
-            False: the job failed.
-        seconds : float, optional
-            How long it ran.
-        error : str, optional
-            Its traceback, when it failed (the line shows the last line of it).
-        """
-        self.n += 1
-        self._finished += 1
-        if self.bar is not None:
-            self.bar.set_postfix_str(f"{name} {'ok' if ok else 'FAILED'}", refresh=False)
-            self.bar.update(1)
-        elif self.enabled:
-            self.stream.write(self.line(name, ok, seconds, error) + "\n")
-            self.stream.flush()
-
-    def line(self, name: str, ok: bool, seconds: float | None = None, error: str | None = None) -> str:
-        """The log line of a job that just finished, the ``n``-th of ``total``.
-
-        Parameters
-        ----------
-        name, ok, seconds, error
-            As for :meth:`finish`.
-        """
-        elapsed = time.perf_counter() - self._t0
-        left = max(self.total - self.n, 0)
-        when = (f"ETA {format_duration(elapsed / max(self._finished, 1) * left)}" if left
-                else f"done in {format_duration(elapsed)}")
-        took = f" {seconds:.1f} s" if seconds is not None else ""
-        text = f"[{self.label}{self.n}/{self.total}] {name} {'ok' if ok else 'FAILED'}{took} ({when})"
-        last = [ln.strip() for ln in (error or "").splitlines() if ln.strip()]
-        if not ok and last:
-            why = last[-1]
-            text += ": " + (why if len(why) <= 160 else why[:157] + "...")
-        return text
-
-    def close(self) -> None:
-        """End the bar (lines need nothing)."""
-        if self.bar is not None:
-            self.bar.close()
-            self.bar = None
-
-
 # --------------------------------------------------------------------------- running
-def _source_state() -> dict:
-    """The git commit and dirty flag of the code as it is now (read when a run starts)."""
-    return {"git_commit": _git_commit(),
-            "git_dirty": bool(_git("status", "--porcelain", "--untracked-files=no"))}
-
-
 def _manifest(plan: RunPlan, status: str, t0: float, failed: dict, executor_name: str,
               source: dict) -> dict:
     cfg, trials = plan.config, plan.trials
@@ -652,11 +445,11 @@ def _manifest(plan: RunPlan, status: str, t0: float, failed: dict, executor_name
         "seed": cfg.seed,
         **({"seeds": cfg.seeds} if cfg.seeds is not None else {}),
         "jobs_total": len(plan.jobs), "jobs_done": done,
-        "versions": _versions(), **source,
-        "host": _host(), "executor": executor_name, "cache_dir": str(plan.cache_dir),
+        "versions": provenance.versions(), **source,
+        "host": provenance.host(), "executor": executor_name, "cache_dir": str(plan.cache_dir),
         "timings_s": {"this_execution": round(time.time() - t0, 3),
                       "jobs": {k: v.get("total_s") for k, v in jobs.items()}},
-        "peak_rss_mb": _peak_rss_mb(),
+        "peak_rss_mb": provenance.peak_rss_mb(),
         "jobs": jobs,
         "failed": failed,
     }
@@ -670,17 +463,20 @@ def _attach_log(out: Path) -> logging.Handler:
     return handler
 
 
-def execute(plan: RunPlan) -> Path:
-    """Run a plan's unfinished jobs, then write ``metrics.csv``, the manifest and the report.
+def execute(plan: RunPlan) -> RunResult:
+    """Run a plan's unfinished jobs, then write ``metrics.csv`` and the manifest.
+
+    The report is a separate step: :func:`benchmarks.report.write_report` of the
+    result's folder (the CLI calls it unless ``config.report`` is False).
 
     Returns
     -------
-    Path
-        The results folder; ``manifest.json["failed"]`` names the jobs that raised,
-        with their tracebacks.
+    RunResult
+        The results folder and its final manifest, whose ``failed`` names the jobs
+        that raised, with their tracebacks.
     """
     t0 = time.time()
-    source = _source_state()  # the code this process imported, not what the tree holds when it ends
+    source = provenance.source_state()  # the code this process imported, not what the tree holds when it ends
     cfg, out = plan.config, plan.out
     executor = make_executor(cfg.executor, cfg.jobs)  # may raise ConfigError: nothing written yet
     executor_name = cfg.executor if cfg.executor != "local" else f"local (jobs={cfg.jobs})"
@@ -739,20 +535,18 @@ def execute(plan: RunPlan) -> Path:
         rows = collect_rows(out, plan.jobs)
         atomic_write_text(out / "metrics.csv", metrics_csv_text(rows, seeded))
         status = "complete" if not failed else "failed"
-        atomic_write_text(out / "manifest.json",
-                          json.dumps(_manifest(plan, status, t0, failed, executor_name, source), indent=2,
-                                     default=str) + "\n")
-        if cfg.report:
-            write_report(out, seed=cfg.seed, quoted=cfg.quoted)
+        manifest = _manifest(plan, status, t0, failed, executor_name, source)
+        atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=2, default=str) + "\n")
         log.info("run %s %s in %.1f s; %d failed job(s)", out, status, time.time() - t0, len(failed))
     finally:
         log.removeHandler(handler)
         handler.close()
-    return out
+    return RunResult(out, json.loads(json.dumps(manifest, default=str)))
 
 
-def run(config: RunConfig, progress: bool = True, trials: TrialSet | None = None, verbose: bool = True) -> Path:
-    """Run the suite and return the results folder (see :func:`plan_run` and :func:`execute`).
+def run(config: RunConfig, progress: bool = True, trials: TrialSet | None = None,
+        verbose: bool = True) -> RunResult:
+    """Run the suite and return its results (see :func:`plan_run` and :func:`execute`); no report.
 
     Parameters
     ----------
@@ -764,5 +558,11 @@ def run(config: RunConfig, progress: bool = True, trials: TrialSet | None = None
         Data already loaded (instead of ``config.dataset``).
     verbose : bool, default True
         Also the bars inside each job (see :func:`plan_run`).
+
+    Returns
+    -------
+    RunResult
+        ``result.out`` is the results folder; :func:`benchmarks.report.write_report`
+        of it writes the tables, figures and ``summary.md``.
     """
     return execute(plan_run(config, trials=trials, progress=progress, verbose=verbose))

@@ -322,9 +322,15 @@ def is_study(out) -> bool:
         return False
 
 
-def execute_study_tasks(plan: TasksPlan) -> Path:
-    """Run the study's jobs (each task's folder as a run, and the headline), then its tables unless turned off."""
-    out = execute_tasks(plan)
-    if plan.config.report:
-        write_study_report(out, seed=plan.config.seed)
-    return out
+def execute_study_tasks(plan: TasksPlan):
+    """Run the study's jobs: each task's folder as a run (:func:`~benchmarks.run.execute_tasks`).
+
+    Its tables are a separate step: :func:`~benchmarks.report.crosstask.write_tasks_report`,
+    then :func:`write_study_report`.
+
+    Returns
+    -------
+    RunResult
+        The study's folder and manifest.
+    """
+    return execute_tasks(plan)

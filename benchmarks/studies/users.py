@@ -45,7 +45,8 @@ from ..report.figures.core import _colours, _legend_below, _save
 from ..run.jobs import FoldData, Job, job_name, run_job
 from ..results import atomic_write_text, check_resume, clean_partial, safe_name
 from ..report.stats import AXIS_MEAN, seed_values
-from ..run.suite import JobProgress, _default_out, _load, _suite_params, louo_folds, resolve_methods
+from ..run.progress import JobProgress
+from ..run.suite import default_out, job_params, load_config_trials, louo_folds, resolve_methods
 
 HORIZONS_S = (0.5, 1.0, 2.0)
 """Lead times scored (s); the steps follow from the dataset's rate."""
@@ -101,7 +102,7 @@ class StudyPlan:
     key : dict
         What a resumed study must agree on.
     progress : bool
-        The job report on stderr (:class:`benchmarks.run.suite.JobProgress`).
+        The job report on stderr (:class:`benchmarks.run.progress.JobProgress`).
     """
 
     config: RunConfig
@@ -169,7 +170,7 @@ def _method_jobs(name: str, config: RunConfig, seeds: list, folds: list, orders:
     out = []
     for seed in per:
         # built as the suite builds it: preset, overrides, random_state from the seed
-        params = _suite_params(spec, config, parallel=int(config.jobs) > 1, progress=verbose, seed=seed)
+        params = job_params(spec, config, parallel=int(config.jobs) > 1, progress=verbose, seed=seed)
         for fold in folds:
             job = Job(name, fold.test_user, spec.factory, params, "", dataset, config.t_obs,
                       tuple(config.horizons), seed=seed)
@@ -181,7 +182,7 @@ def _method_jobs(name: str, config: RunConfig, seeds: list, folds: list, orders:
 
 def _out_dir(config: RunConfig, key: dict) -> Path:
     """The results folder, checked: a new one, or (``--resume``) a study with the same key."""
-    out = Path(config.out) if config.out else _default_out(f"users-{config.preset}")
+    out = Path(config.out) if config.out else default_out(f"users-{config.preset}")
     if (out / "manifest.json").exists():
         raise ConfigError(f"{out} holds a `dvbench run`, not a study; choose another --out")
     if (out / "study.json").exists() or (out / "jobs").is_dir():
@@ -206,7 +207,7 @@ def plan_study(config: RunConfig, max_users: int | None = None, trials: TrialSet
         Use these trials instead of loading ``config.dataset``.
     progress : bool, default True
         The job report on stderr (a bar on a terminal, one line per finished job
-        otherwise; :class:`benchmarks.run.suite.JobProgress`); False: nothing.
+        otherwise; :class:`benchmarks.run.progress.JobProgress`); False: nothing.
     verbose : bool, default False
         With ``progress``, also each fit's own bars (per epoch, per video frame), when
         jobs run in this process (``dvbench study users -v``).
@@ -223,7 +224,7 @@ def plan_study(config: RunConfig, max_users: int | None = None, trials: TrialSet
     if max_users is not None and max_users < 1:
         raise ConfigError(f"bad --max-users {max_users}; allowed: a whole number >= 1")
     if trials is None:
-        trials = _load(config)
+        trials = load_config_trials(config)
     steps = horizon_steps(trials.rate_hz)
     # the predictors' own horizon (gru, daVinciNet) is the longest step, as in the suite
     config = replace(config, methods=methods, horizons=list(steps))
