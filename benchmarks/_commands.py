@@ -80,12 +80,12 @@ def cmd_run(args) -> int:
     from .run.progress import stderr_is_terminal
     from .run.suite import execute, plan_run
 
-    shown = figure_methods_of(args)
     cli = {"preset": args.preset, "dataset": args.dataset, "horizons": args.horizons,
            "methods": args.methods, "folds": args.folds, "out": args.out, "jobs": args.jobs,
            "executor": args.executor, "device": args.device, "train_tasks": args.train_tasks,
            "seed": args.seed, "seeds": args.seeds, "resume": args.resume, "cache_dir": args.cache_dir,
-           "report": False if args.no_report else None, "quoted": False if args.no_quoted else None}
+           "report": False if args.no_report else None, "quoted": False if args.no_quoted else None,
+           "figure_methods": figure_methods_of(args)}
     t0 = time.time()
     try:
         config = resolve_config(cli, args.config)
@@ -94,14 +94,14 @@ def cmd_run(args) -> int:
             warnings.simplefilter("ignore")  # data quirks are listed in the manifest
             make_plan = plan_tasks if several else plan_run
             plan = make_plan(config, progress=not args.quiet, verbose=args.verbose or stderr_is_terminal())
-        if shown is not None:  # the dataset is loaded, nothing is written yet
-            check_figure_methods(shown, plan.methods)
+        if config.figure_methods is not None:  # the dataset is loaded, nothing is written yet
+            check_figure_methods(config.figure_methods, plan.methods)
         result = (execute_tasks if several else execute)(plan)
     except ConfigError as e:
         raise UsageError(str(e)) from None
     out = result.out
     if config.report:  # the report is its own step, after the run
-        with drawing(shown):
+        with drawing(config.figure_methods):
             write_run_report(out, several, seed=config.seed, quoted=config.quoted)
         if not args.quiet and (out / "summary.md").exists():
             print((out / "summary.md").read_text())

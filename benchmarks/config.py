@@ -101,6 +101,10 @@ class RunConfig:
         ``same`` (the default), ``all``, ``choose``, ``unseen`` or task names
         (:mod:`benchmarks.pooling`); ``[method_params.NAME] train_tasks`` and a
         method named ``NAME@all`` override it for one method.
+    figure_methods : list of str or None
+        The run's methods drawn in the figures that show a selection
+        (``--figure-methods``); None: the report's default selection. Changes the
+        report only, not the results.
     """
 
     dataset: str = "synthetic"
@@ -124,6 +128,7 @@ class RunConfig:
     report: bool = True
     quoted: bool = True
     train_tasks: object = "same"
+    figure_methods: list | None = None
 
     def to_dict(self) -> dict:
         """Every field, as written to ``manifest.json``."""
@@ -386,7 +391,8 @@ def _normalise(values: dict, source: str) -> dict:
             out["seeds"] = parse_seeds(out["seeds"], "--seeds" if on_cli else "seeds")
         except ConfigError as e:
             raise ConfigError(str(e) if on_cli else f"{source}: {e}") from None
-    for key, what in (("methods", "method name (see `dvbench methods`)"), ("folds", "held-out user, e.g. B,C")):
+    for key, what in (("methods", "method name (see `dvbench methods`)"), ("folds", "held-out user, e.g. B,C"),
+                      ("figure_methods", "method of the run")):
         if key in out and out[key] is not None:
             out[key] = split_list(out[key])
             if not out[key]:  # an empty list is not "all": say so instead of running everything

@@ -64,7 +64,7 @@ from ..results import (RunResult, atomic_write_bytes, atomic_write_text, check_r
 log = logging.getLogger("dvbench")
 
 # options that change where and how fast a run goes, not its results
-_NOT_RESULTS = ("jobs", "executor", "out", "cache_dir", "resume", "report", "quoted")
+_NOT_RESULTS = ("jobs", "executor", "out", "cache_dir", "resume", "report", "quoted", "figure_methods")
 
 
 # --------------------------------------------------------------------------- planning
