@@ -6,3 +6,6 @@ the data loaders, the metrics and the predictor protocol live here so that
 """
 
 __version__ = "0.1.0"
+
+__all__ = ["__version__", "checks", "conformal", "data", "forecast", "kalman", "markov", "metrics", "reference",
+           "temperature"]
