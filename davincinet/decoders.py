@@ -37,12 +37,13 @@ checks that both give identical numbers).
 
 from __future__ import annotations
 
-import warnings
 from typing import List, Optional
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from ._compiled import compiled
 
 FEEDBACK = {"identity": 0, "softmax": 1, "mean": 2}
 
@@ -118,16 +119,9 @@ def attention_decode(Q: Optional[torch.Tensor], keys: Optional[torch.Tensor], y_
     return torch.stack(outs, 1)
 
 
-_COMPILED = {}
-
-
 def compiled_decode():
     """:func:`attention_decode` compiled with TorchScript (once per process)."""
-    if "decode" not in _COMPILED:
-        with warnings.catch_warnings():  # TorchScript is deprecated in torch 2.x, and still the fastest here
-            warnings.simplefilter("ignore", DeprecationWarning)
-            _COMPILED["decode"] = torch.jit.script(attention_decode)
-    return _COMPILED["decode"]
+    return compiled(attention_decode)
 
 
 class TemporalAttention(nn.Module):

@@ -25,12 +25,13 @@ window that observes it (batch prediction and online inference).
 from __future__ import annotations
 
 import math
-import warnings
 from typing import List
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from ._compiled import compiled
 
 
 def input_attention_encode(x: torch.Tensor, W_e: torch.Tensor, b_e: torch.Tensor, U_e: torch.Tensor,
@@ -68,16 +69,9 @@ def input_attention_encode(x: torch.Tensor, W_e: torch.Tensor, b_e: torch.Tensor
     return [torch.stack(hs, 1), torch.stack(alphas, 1)]
 
 
-_COMPILED = {}
-
-
 def compiled_encode():
     """:func:`input_attention_encode` compiled with TorchScript (once per process)."""
-    if "encode" not in _COMPILED:
-        with warnings.catch_warnings():  # TorchScript is deprecated in torch 2.x, and still the fastest here
-            warnings.simplefilter("ignore", DeprecationWarning)
-            _COMPILED["encode"] = torch.jit.script(input_attention_encode)
-    return _COMPILED["encode"]
+    return compiled(input_attention_encode)
 
 
 class InputAttentionEncoder(nn.Module):
