@@ -321,6 +321,31 @@ class RowTable:
         return observed, future, s
 
 
+def _displacements(pos_rows, offsets, lengths, horizon: int, scale=None):
+    """Yield ``(h, pos[t + h] - pos[t])`` for every trial and step h = 1..horizon inside it.
+
+    Parameters
+    ----------
+    pos_rows : ndarray, shape (R, r)
+        Concatenated positions of the trials' rows.
+    offsets, lengths : ndarray of int, shape (n_trials,)
+        First row and rows of each trial.
+    horizon : int
+        Largest step h (a trial of L rows gives steps up to ``L - 1``).
+    scale : ndarray, shape (r,), optional
+        The positions are divided by it first.
+
+    Yields
+    ------
+    h : int
+    d : ndarray, shape (L - h, r)
+    """
+    for o, L in zip(offsets, lengths):
+        p = pos_rows[o:o + L] if scale is None else pos_rows[o:o + L] / scale
+        for h in range(1, min(horizon, L - 1) + 1):
+            yield h, p[h:] - p[:-h]
+
+
 def displacement_scale(pos_rows: np.ndarray, offsets: np.ndarray, lengths: np.ndarray, horizon: int,
                        min_scale: float = 1e-3) -> np.ndarray:
     """Per-variable spread of ``pos[t + h] - pos[t]`` over training rows, shape (r,).
@@ -351,12 +376,9 @@ def displacement_scale(pos_rows: np.ndarray, offsets: np.ndarray, lengths: np.nd
         No trial has two rows (or ``horizon < 1``).
     """
     sq, n = 0.0, 0
-    for o, L in zip(offsets, lengths):
-        p = pos_rows[o:o + L]
-        for h in range(1, min(horizon, L - 1) + 1):
-            d = p[h:] - p[:-h]
-            sq = sq + (d ** 2).sum(axis=0)
-            n += len(d)
+    for _, d in _displacements(pos_rows, offsets, lengths, horizon):
+        sq = sq + (d ** 2).sum(axis=0)
+        n += len(d)
     if n == 0:
         raise ValueError("trials too short to fit the trajectory scale")
     return np.maximum(np.sqrt(sq / n), min_scale)
@@ -394,11 +416,9 @@ def step_scale(pos_rows: np.ndarray, offsets: np.ndarray, lengths: np.ndarray, h
         Some step h has no pair of rows in any trial (every trial has at most h rows).
     """
     sq, n = np.zeros(horizon), np.zeros(horizon)
-    for o, L in zip(offsets, lengths):
-        p = pos_rows[o:o + L] / scale
-        for h in range(1, min(horizon, L - 1) + 1):
-            sq[h - 1] += ((p[h:] - p[:-h]) ** 2).sum()
-            n[h - 1] += (L - h) * p.shape[1]
+    for h, d in _displacements(pos_rows, offsets, lengths, horizon, scale):
+        sq[h - 1] += (d ** 2).sum()
+        n[h - 1] += d.size
     if not n.all():
         raise ValueError(f"trials too short to fit the step scales of horizon {horizon}")
     return np.maximum(np.sqrt(sq / n), min_scale)
