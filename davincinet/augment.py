@@ -20,6 +20,9 @@ Time jitter resamples a training window at a random pace (the same motion, a lit
 faster or slower): :func:`interpolate_rows` reads rows at fractional positions
 (:meth:`~davincinet.inputs.RowTable.warped_rows`), Euler angles the short way
 round, and velocities (:func:`velocity_columns`) are multiplied by the pace.
+
+Belief mixing (:func:`mix_beliefs`) makes the state estimator's beliefs that a state
+decoder trains on a little off, as a held-out user's can be.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from __future__ import annotations
 import re
 
 import numpy as np
+import torch
 
 VELOCITY_PREFIXES = (("vx", "vy", "vz"), ("wx", "wy", "wz"))
 VELOCITY_NAME = re.compile(r"^[vw][xyz]\d+$")
@@ -227,3 +231,29 @@ class SceneRotation:
         ndarray, shape (B, T, r)
         """
         return rotate_columns(x, self.positions, R)
+
+
+def mix_beliefs(beliefs: torch.Tensor, noise: float, rng: np.random.Generator) -> torch.Tensor:
+    """Training beliefs mixed with a random distribution (``history_noise``).
+
+    Parameters
+    ----------
+    beliefs : Tensor, shape (B, T, K)
+        The estimator's beliefs of one training batch.
+    noise : float
+        Largest mixing weight; ``beliefs`` is returned unchanged when it is not > 0.
+    rng : numpy.random.Generator
+        Its own stream: one uniform weight and one Dirichlet(1, ..., 1) draw per window.
+
+    Returns
+    -------
+    Tensor, shape (B, T, K)
+        ``(1 - a) b_t + a u`` per window (a in [0, noise], u the same for every row of
+        the window), still distributions; dtype and device of ``beliefs``.
+    """
+    if not noise > 0:
+        return beliefs
+    B, _, K = beliefs.shape
+    a = torch.as_tensor(rng.uniform(0.0, noise, (B, 1, 1)), dtype=beliefs.dtype, device=beliefs.device)
+    u = torch.as_tensor(rng.dirichlet(np.ones(K), B)[:, None, :], dtype=beliefs.dtype, device=beliefs.device)
+    return (1.0 - a) * beliefs + a * u

@@ -87,10 +87,10 @@ def _estimator_state(est: FusionKVE) -> dict:
         "nets": {m: {"n_in": int(net.inp.in_channels), "state_dict": net.state_dict()}
                  for m, net in est.nets_.items()},
         "histories": {m: h.to_dict() for m, h in est.histories_.items()},
-        "positions": est._positions,
+        "positions": getattr(est, "positions_", est.positions),  # fits made before the choice: the parameter
         # keys are "relative", True or False: stored as pairs (a dict's keys must be strings)
         "position_scores": [[k, float(v)] for k, v in getattr(est, "position_scores_", {}).items()],
-        "angles": est._angles,
+        "angles": getattr(est, "angles_", est.angles),
         "angle_scores": {k: float(v) for k, v in getattr(est, "angle_scores_", {}).items()},
     }
 
@@ -109,9 +109,9 @@ def _restore_estimator(d: dict) -> FusionKVE:
         net.load_state_dict(nd["state_dict"])
         est.nets_[m] = net.eval()
     est.histories_ = {m: FitHistory(**h) for m, h in d["histories"].items()}
-    est.positions_ = d.get("positions", est._position_choices()[0])
+    est.positions_ = d.get("positions", est.position_choices()[0])
     est.position_scores_ = {k: v for k, v in d.get("position_scores") or []}
-    est.angles_ = d.get("angles", est._angle_choices()[0])
+    est.angles_ = d.get("angles", est.angle_choices()[0])
     est.angle_scores_ = dict(d.get("angle_scores") or {})
     est._nets64 = None
     return est
@@ -157,7 +157,7 @@ def _predictor_state(p: DaVinciNetPredictor) -> dict:
         "state_names": list(p.state_names_),
         "target_names": list(p.target_names_),
         "model_config": {k: _plain(v) for k, v in p.config_.to_dict().items()},
-        "model_states": [m.state_dict() for m in p._members()],
+        "model_states": [m.state_dict() for m in p.models_],
         "normalization": {
             "kin": p.kin_scaler_.to_dict(),
             "pos_scale": [float(x) for x in p.pos_scale_],
@@ -168,8 +168,8 @@ def _predictor_state(p: DaVinciNetPredictor) -> dict:
         "estimator": None if p.estimator_ is None else _estimator_state(p.estimator_),
         "histories": [h.to_dict() for h in getattr(p, "histories_", None) or [p.history_]],
         "base": _base_state(getattr(p, "base_model_", None)),
-        "correction_scales": [_plain(a) for a in p._correction_scales()],  # a float, or one per step
-        "angles": p._angles, "angle_scores": dict(getattr(p, "angle_scores_", {})),
+        "correction_scales": [_plain(a) for a in p.correction_scales_],  # a float, or one per step
+        "angles": p.angles_, "angle_scores": dict(getattr(p, "angle_scores_", {})),
         "n_train_windows": int(p.n_train_windows_),
     }
 
@@ -190,19 +190,16 @@ def _restore_predictor(d: dict) -> DaVinciNetPredictor:
         p.models_.append(model.eval())
     p.model_ = p.models_[0]
     norm = d["normalization"]
-    p.kin_scaler_ = Standardizer.from_dict(norm["kin"])
-    p.pos_scale_ = np.asarray(norm["pos_scale"], dtype=np.float64)
-    p.step_scale_ = np.asarray(norm["step_scale"], dtype=np.float64)
-    p.inc_scale_ = np.asarray(norm["inc_scale"], dtype=np.float64)
-    p.scene_scaler_ = None if norm["scene"] is None else Standardizer.from_dict(norm["scene"])
     p.estimator_ = None if d["estimator"] is None else _restore_estimator(d["estimator"])
     p.histories_ = [FitHistory(**h) for h in d.get("histories") or [d["history"]]]
     p.history_ = p.histories_[0]
-    p.base_model_ = _restore_base(d.get("base"))
-    p.correction_scales_ = list(d.get("correction_scales") or [1.0] * len(p.models_))
-    p.angles_ = d.get("angles", p._angle_choices()[0])
+    p.angles_ = d.get("angles", p.angle_choices()[0])
     p.angle_scores_ = dict(d.get("angle_scores") or {})
-    p.rotation_ = None  # training augmentation only
+    p.restore_fitted(  # no rotation: training augmentation only
+        Standardizer.from_dict(norm["kin"]), np.asarray(norm["pos_scale"], dtype=np.float64),
+        np.asarray(norm["step_scale"], dtype=np.float64), np.asarray(norm["inc_scale"], dtype=np.float64),
+        None if norm["scene"] is None else Standardizer.from_dict(norm["scene"]), _restore_base(d.get("base")),
+        list(d.get("correction_scales") or [1.0] * len(p.models_)))
     p.n_train_windows_ = d["n_train_windows"]
     p._model64 = None
     return p

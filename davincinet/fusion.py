@@ -229,7 +229,7 @@ class FusionKVE(TorchPredictor, StateEstimator):
     def _resolve_modalities(self, train: TrialSet) -> tuple:
         if self.stop_on not in ("accuracy", "loss"):
             raise ValueError(f"FusionKVE: stop_on must be 'accuracy' or 'loss', got {self.stop_on!r}")
-        self._position_choices()
+        self.position_choices()
         mods = tuple(self.modalities) if not isinstance(self.modalities, str) else (self.modalities,)
         bad = [m for m in mods if m not in MODALITIES]
         if bad or not mods:
@@ -247,10 +247,12 @@ class FusionKVE(TorchPredictor, StateEstimator):
         """Whether ``fit`` and ``filter_trials`` need the trials' video (the ``vision`` modality)."""
         return "vision" in self.modalities
 
-    def _position_choices(self) -> tuple:
+    def position_choices(self) -> tuple:
+        """The position inputs ``positions`` names: one, or the candidates ``fit`` chooses among (a tuple)."""
         return candidates(self.positions, ("relative", True, False), "FusionKVE: positions")
 
-    def _angle_choices(self) -> tuple:
+    def angle_choices(self) -> tuple:
+        """The angle codings ``angles`` names: one, or the candidates ``fit`` chooses among (a tuple)."""
         return candidates(self.angles, ANGLE_MODES, "FusionKVE: angles")
 
     @property
@@ -263,13 +265,33 @@ class FusionKVE(TorchPredictor, StateEstimator):
         """The fitted angle inputs (fits made before the choice existed: ``angles``)."""
         return getattr(self, "angles_", self.angles)
 
+    def kinematic_inputs(self, kinematics: np.ndarray, kinematic_names, targets: np.ndarray,
+                         origin: np.ndarray) -> np.ndarray:
+        """The kinematics modality's rows before scaling, with the fitted angle coding and position inputs.
+
+        Parameters
+        ----------
+        kinematics : ndarray, shape (T, l)
+        kinematic_names : sequence of str
+        targets : ndarray, shape (T, r)
+            Tool-tip positions, mm.
+        origin : ndarray, shape (r,) or (1, r)
+            The recording's first position (``positions="relative"`` reads the
+            positions relative to it).
+
+        Returns
+        -------
+        ndarray, shape (T, n)
+        """
+        kin = expand_angles(kinematics, kinematic_names, self._angles)
+        if self._positions is False:
+            return kin
+        pos = targets - origin if self._positions == "relative" else targets
+        return np.concatenate([kin, pos], axis=1)
+
     def _raw_inputs(self, trial, modality: str) -> np.ndarray:
         if modality == "kinematics":
-            kin = expand_angles(trial.kinematics, trial.kinematic_names, self._angles)
-            if self._positions is False:
-                return kin
-            pos = trial.targets - trial.targets[:1] if self._positions == "relative" else trial.targets
-            return np.concatenate([kin, pos], axis=1)
+            return self.kinematic_inputs(trial.kinematics, trial.kinematic_names, trial.targets, trial.targets[:1])
         if modality == "vision":
             return np.asarray(trial.features[self._feature_key], dtype=np.float64)
         return trial.events.astype(np.float64)
@@ -344,7 +366,7 @@ class FusionKVE(TorchPredictor, StateEstimator):
         K = len(self.state_names_)
         self.scalers_, self.nets_, self.histories_ = {}, {}, {}
         self.position_scores_, self.angle_scores_ = {}, {}
-        choices = {"positions": self._position_choices(), "angles": self._angle_choices()}
+        choices = {"positions": self.position_choices(), "angles": self.angle_choices()}
         self.positions_, self.angles_ = choices["positions"][0], choices["angles"][0]
         for m in mods:
             self._fit_modality(m, train, valid, K)

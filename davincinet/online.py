@@ -35,9 +35,7 @@ import numpy as np
 import torch
 from sklearn.utils.validation import check_is_fitted
 
-from .base import base_window_mean
 from .fusion import FusionKVE
-from .inputs import expand_angles
 from .predictors import DaVinciNetPredictor
 from .recognizer import RecognizerStream, RNNFilter
 from .tcn import TCNStream
@@ -211,15 +209,11 @@ class OnlineEstimator:
         row = {}
         for m in est.modalities_:
             if m == "kinematics":
-                x = expand_angles(np.asarray(kinematics, np.float64)[None], est.layout_.kinematic_names,
-                                  est._angles)[0]
-                if est._positions is not False:
-                    pos = np.asarray(targets, np.float64)
-                    if est._positions == "relative":
-                        if self.first_targets is None:
-                            self.first_targets = pos
-                        pos = pos - self.first_targets
-                    x = np.concatenate([x, pos])
+                pos = np.asarray(targets, np.float64)
+                if self.first_targets is None:
+                    self.first_targets = pos
+                x = est.kinematic_inputs(np.asarray(kinematics, np.float64)[None], est.layout_.kinematic_names,
+                                         pos[None], self.first_targets)[0]
             elif m == "vision":
                 if vision_features is None:
                     if frame is None:
@@ -312,19 +306,19 @@ class OnlinePredictor:
         if not 1 <= self.horizon <= int(predictor.horizon):
             raise ValueError(f"horizon must be in 1..{predictor.horizon}, got {horizon}")
         self.dtype = DTYPES[dtype]
-        if "scene" in predictor._variant().encoders and predictor.scene_input == "noise":
+        enc = predictor.pipeline_.encoders
+        if "scene" in enc and predictor.scene_input == "noise":
             raise ValueError("OnlinePredictor: scene_input='noise' is the random-features control of an "
                              "evaluation, not a model to stream; fit with scene_input='features'")
-        self.models = [copy.deepcopy(m).to(self.dtype).eval() for m in predictor._members()]
+        self.models = [copy.deepcopy(m).to(self.dtype).eval() for m in predictor.models_]
         self.model = self.models[0]
-        enc = predictor._variant().encoders
         self.T = int(predictor.t_obs)
         self.scene = None
         if "scene" in enc and predictor.scene_input == "features":
             self.scene = _BackboneFeatures(predictor.backbone, predictor.backbone_weights,
                                            predictor.image_size, predictor.random_state)
         elif "scene" in enc:
-            self.scene_size = int(predictor._scene_key.split("@")[1])
+            self.scene_size = int(predictor.pipeline_.scene_key.split("@")[1])
         self.uses_scene, self.uses_roi = "scene" in enc, "roi" in enc
         self.estimator = None if predictor.estimator_ is None else online_estimator(predictor.estimator_, dtype)
         self.reset()
@@ -381,15 +375,14 @@ class OnlinePredictor:
         self.t += 1
         dt = self.dtype
         # rows are kept in float32, as the batch predictor's row tables keep them
-        self.kin.append(p.kin_scaler_(expand_angles(kin[None], lay.kinematic_names, p._angles))[0]
-                        .astype(np.float32))
+        self.kin.append(p.pipeline_.scale_kinematics(kin[None])[0].astype(np.float32))
         self.pos.append(pos)
         feats = None
         with torch.no_grad():
             if self.uses_scene:
                 if self.scene is not None:
                     feats = self.scene(frame)
-                    x = torch.as_tensor(p.scene_scaler_(feats[None]).astype(np.float32), dtype=dt)
+                    x = torch.as_tensor(p.pipeline_.scene_scaler(feats[None]).astype(np.float32), dtype=dt)
                 else:
                     x = _resize(frame, self.scene_size)
                 for m, kept in zip(self.models, self.scene_emb):
@@ -413,7 +406,7 @@ class OnlinePredictor:
         pos = np.stack(self.pos)
         last = pos[-1]
         batch = {"kin": torch.as_tensor(np.stack(self.kin), dtype=dt)[None],
-                 "target_hist": torch.as_tensor(p._target_history(pos[None])[0], dtype=dt)[None]}
+                 "target_hist": torch.as_tensor(p.pipeline_.target_history(pos[None])[0], dtype=dt)[None]}
         if self.beliefs:
             batch["state_hist"] = torch.as_tensor(np.stack(self.beliefs), dtype=dt)[None]
         outs = []
@@ -425,15 +418,12 @@ class OnlinePredictor:
                     batch["roi_emb"] = torch.stack(list(self.roi_emb[k]))[None]
                 outs.append(m(batch, h, compiled=True))
         traj = cov = states = None
-        r = len(p.target_names_)
         if "trajectory" in outs[0]:
             raw = np.stack([o["trajectory"][0].double().numpy() for o in outs])  # (M, h, r or 2r)
-            base = None
-            if p.base_model_ is not None:  # the base filter runs in the tick, on the kept window
-                base = (base_window_mean(p.base_model_, pos[None], h)[0] - last) / p.pos_scale_
-            means = np.stack([last + p._mean_offsets(m[None, :, :r], None if base is None else base[None], a)[0]
-                              * p.pos_scale_ for m, a in zip(raw, p._correction_scales())])
-            traj, cov = p._mixture(means, raw)
+            head = p.head_
+            # the base filter runs in the tick, on the kept window
+            base = None if head.base_model is None else head.window_base_offsets(pos[None], h)
+            traj, cov = head.mixture(head.member_positions(raw[:, None], last[None], base)[:, 0], raw)
         if "state" in outs[0]:
             states = np.mean([torch.softmax(o["state"][0].double(), dim=1).numpy() for o in outs], axis=0)
         return OnlineForecast(self.t, traj, cov, states, belief)

@@ -216,7 +216,7 @@ def test_interpolate_rows_is_exact_at_rows_and_wraps_angles():
 def test_warped_rows_stay_in_their_trial(data):
     pred = DaVinciNetPredictor(**TINY).fit(data[0], data[1])
     w = make_windows(data[0], t_obs=10, horizon=5, stride=3)
-    arrays = pred._row_arrays(data[0], None)
+    arrays = pred.pipeline_.row_arrays(data[0], None)
     tab = RowTable.build(data[0], w.trial_index, w.t, 10, arrays)
     idx = np.arange(len(tab))
     obs, fut, s = tab.warped_rows(idx, 5, np.full(len(idx), 1.4))
@@ -226,8 +226,8 @@ def test_warped_rows_stay_in_their_trial(data):
     assert (s >= 1.0).all() and (s <= 1.4).all() and (s < 1.4).any()  # lowered at the trials' ends
     np.testing.assert_array_equal(obs[:, -1], tab.starts + 9)  # the last observed row stays
     # at pace 1 the resampled batch is the recorded one
-    plain = pred._batch(tab, idx[:7], 5, torch.float64, targets=True)
-    warped = pred._batch(tab, idx[:7], 5, torch.float64, targets=True, speed=np.ones(7))
+    plain = pred.pipeline_.batch(tab, idx[:7], 5, torch.float64, targets=True)
+    warped = pred.pipeline_.batch(tab, idx[:7], 5, torch.float64, targets=True, speed=np.ones(7))
     for key in ("kin", "target_hist", "y", "labels"):
         assert torch.equal(plain[key], warped[key]), key
 
@@ -235,13 +235,13 @@ def test_warped_rows_stay_in_their_trial(data):
 def test_time_jitter_scales_velocities_with_the_pace(data):
     pred = DaVinciNetPredictor(angles="drop", **TINY).fit(data[0], data[1])
     w = make_windows(data[0], t_obs=10, horizon=5, stride=50)
-    tab = RowTable.build(data[0], w.trial_index, w.t, 10, pred._row_arrays(data[0], None))
+    tab = RowTable.build(data[0], w.trial_index, w.t, 10, pred.pipeline_.row_arrays(data[0], None))
     idx = np.arange(min(len(tab), 5))
     speed = np.full(len(idx), 1.0)
     obs, _, used = tab.warped_rows(idx, 5, speed * 1.2)
     assert (used > 1.0).any()
-    fast = pred._batch(tab, idx, 5, torch.float64, targets=False, speed=speed * 1.2)
-    vel = pred._velocity_index_["kin"]
+    fast = pred.pipeline_.batch(tab, idx, 5, torch.float64, targets=False, speed=speed * 1.2)
+    vel = pred.pipeline_.velocity_index["kin"]
     assert len(vel) == 12  # v and w of both arms
     m, sd = pred.kin_scaler_.mean[vel], pred.kin_scaler_.std[vel]
     raw = interpolate_rows(tab.arrays["kin"], obs)[..., vel] * sd + m  # recorded velocities there
