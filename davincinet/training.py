@@ -205,21 +205,7 @@ def fit_module(module: torch.nn.Module, *, batches: Callable[[np.random.Generato
     bar = tqdm(range(int(epochs)), desc=desc, unit="epoch", disable=not progress or lines, dynamic_ncols=True,
                leave=False)
     for epoch in bar:
-        module.train()
-        total, n = 0.0, 0
-        for batch in batches(rng):
-            opt.zero_grad(set_to_none=True)
-            loss = loss_fn(batch)
-            if not torch.isfinite(loss):
-                raise FloatingPointError(f"{desc}: the training loss became {loss.item()} at epoch {epoch + 1}; "
-                                         "lower lr or check the inputs")
-            loss.backward()
-            if grad_clip:
-                torch.nn.utils.clip_grad_norm_(params, grad_clip)
-            opt.step()
-            total += float(loss.detach())
-            n += 1
-        hist.train_loss.append(total / max(n, 1))
+        hist.train_loss.append(_train_epoch(module, opt, params, batches, rng, loss_fn, grad_clip, desc, epoch))
         post = {"loss": f"{hist.train_loss[-1]:.4g}"}
         if valid_fn is not None:
             module.eval()
@@ -247,6 +233,25 @@ def fit_module(module: torch.nn.Module, *, batches: Callable[[np.random.Generato
         module.load_state_dict(best_state)
     module.eval()
     return hist
+
+
+def _train_epoch(module, opt, params: list, batches, rng, loss_fn, grad_clip, desc: str, epoch: int) -> float:
+    """One pass of the optimiser over the batches of ``batches(rng)`` (epoch ``epoch``, 0-based); the mean loss."""
+    module.train()
+    total, n = 0.0, 0
+    for batch in batches(rng):
+        opt.zero_grad(set_to_none=True)
+        loss = loss_fn(batch)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"{desc}: the training loss became {loss.item()} at epoch {epoch + 1}; "
+                                     "lower lr or check the inputs")
+        loss.backward()
+        if grad_clip:
+            torch.nn.utils.clip_grad_norm_(params, grad_clip)
+        opt.step()
+        total += float(loss.detach())
+        n += 1
+    return total / max(n, 1)
 
 
 def _stderr_is_terminal() -> bool:
