@@ -113,7 +113,6 @@ def _restore_estimator(d: dict) -> FusionKVE:
     est.position_scores_ = {k: v for k, v in d.get("position_scores") or []}
     est.angles_ = d.get("angles", est.angle_choices()[0])
     est.angle_scores_ = dict(d.get("angle_scores") or {})
-    est._nets64 = None
     return est
 
 
@@ -201,7 +200,6 @@ def _restore_predictor(d: dict) -> DaVinciNetPredictor:
         None if norm["scene"] is None else Standardizer.from_dict(norm["scene"]), _restore_base(d.get("base")),
         list(d.get("correction_scales") or [1.0] * len(p.models_)))
     p.n_train_windows_ = d["n_train_windows"]
-    p._model64 = None
     return p
 
 

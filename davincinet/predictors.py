@@ -391,7 +391,7 @@ class DaVinciNetPredictor(GroupedParams, VisionInputs, TorchPredictor, JointPred
         if not isinstance(self.angles, str):
             return self._fit_angle_choice(train, valid)
         self.angles_, self.angle_scores_ = self.angles, {}
-        self.wiring  # an unknown variant is an error before the data is read
+        _ = self.wiring  # an unknown variant is an error before the data is read
         check_finite(train, "DaVinciNetPredictor")
         self._check_video(train, "training users")
         if valid is not None and len(valid):
