@@ -45,7 +45,7 @@ and the output head (``head_``: offsets, base, correction scales, the members' m
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from dataclasses import fields, replace
 
 import numpy as np
 import torch
@@ -57,6 +57,7 @@ from dvbase.forecast import STATE, TRAJECTORY, JointPredictor, StateForecast, Tr
 from ._head import OutputHead
 from ._pipeline import InputPipeline
 from ._training_loop import SHRINK_GRID, JointLoss, MemberData, run_model, train_member, zero_correction
+from ._variants import KVE, VARIANTS, Variant
 from ._vision_inputs import VisionInputs, noise_features
 from .augment import SceneRotation, mix_beliefs
 from .base import SHARED, TorchPredictor, base_window_mean, candidates, float64_copy, make_base
@@ -71,48 +72,6 @@ __all__ = ["DaVinciNetPredictor", "KVE", "SCENE_INPUTS", "SHRINK_GRID", "VARIANT
            "noise_features"]
 
 
-@dataclass(frozen=True)
-class Variant:
-    """Wiring of one ablation row (see the module docstring).
-
-    Attributes
-    ----------
-    trajectory : tuple of str or None
-        Encoders the trajectory decoder attends over; None: no trajectory decoder.
-    state : tuple of str or None
-        Encoders the state decoder attends over (``()``: none); None: no state decoder.
-    history : bool
-        The state decoder reads the causal estimator's belief history.
-    estimator : tuple of str or None
-        Modalities of the default :class:`~davincinet.fusion.FusionKVE` estimator
-        (``events`` is dropped when the data has none); None: no estimator.
-    """
-
-    trajectory: tuple | None
-    state: tuple | None
-    history: bool
-    estimator: tuple | None
-
-    @property
-    def tasks(self) -> tuple:
-        """The forecasts the row makes: ``"trajectory"`` and/or ``"state"``, one per decoder."""
-        return tuple(t for t, d in ((TRAJECTORY, self.trajectory), (STATE, self.state)) if d is not None)
-
-    @property
-    def encoders(self) -> set:
-        """Encoders any decoder uses (a subset of ``{"scene", "roi", "kin"}``)."""
-        return set(self.trajectory or ()) | set(self.state or ())
-
-
-KVE = ("kinematics", "vision", "events")
-VARIANTS = {
-    "kin": Variant(("kin",), ("kin",), True, ("kinematics",)),
-    "scene": Variant(("scene", "kin"), None, False, None),
-    "full": Variant(("scene", "roi", "kin"), ("scene", "roi", "kin"), True, KVE),
-    "state-q": Variant(None, ("scene", "roi", "kin"), False, None),
-    "state-qh": Variant(None, ("scene", "roi", "kin"), True, KVE),
-    "state-est": Variant(None, (), True, KVE),
-}
 SCENE_INPUTS = ("features", "frames", "keypoints", "noise")
 
 
