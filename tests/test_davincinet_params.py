@@ -7,8 +7,6 @@ import pytest
 import torch
 from sklearn.base import clone
 
-from benchmarks.cache import cache_key
-from benchmarks.methods.davincinet import PAPER, QUICK, RECIPE
 from dvbase.checks import default_check_data
 from dvbase.data import make_windows
 from davincinet.checkpoint import load_checkpoint, save_checkpoint
@@ -16,15 +14,20 @@ from davincinet.fusion import FusionKVE
 from davincinet.params import ALIASES, GROUPS, ArchitectureParams, AugmentationParams, TrainingParams
 from davincinet.predictors import DaVinciNetPredictor
 
-FLAT = ['angles', 'backbone', 'backbone_weights', 'base', 'batch_chunk', 'batch_size', 'cache_dir', 'decoder_hidden',
-        'device', 'dropout', 'ensemble', 'epochs', 'estimator', 'estimator_crossfit', 'history_hidden',
-        'history_input', 'history_noise', 'horizon', 'image_size', 'input_noise', 'kin_hidden', 'lr', 'memory',
-        'patience', 'predict_batch_size', 'probabilistic', 'progress', 'random_state', 'roi_channels',
-        'roi_features', 'roi_hidden', 'roi_size', 'rotate_deg', 'scene_dim', 'scene_hidden', 'scene_input',
-        'select_s', 'shrink', 'state_residual', 'state_weight', 'step_weighting', 't_obs', 'time_jitter',
-        'train_stride', 'trajectory_norm', 'trajectory_series', 'valid_stride', 'variant', 'vision_dropout',
-        'weight_decay']
-"""``get_params(deep=False)`` of the predictor before the groups existed."""
+DEFAULTS = {
+    'angles': 'sincos', 'backbone': 'small-cnn', 'backbone_weights': None, 'base': None, 'batch_chunk': 1,
+    'batch_size': 64, 'cache_dir': None, 'decoder_hidden': 96, 'device': 'cpu', 'dropout': 0.0, 'ensemble': 1,
+    'epochs': 30, 'estimator': None, 'estimator_crossfit': 2, 'history_hidden': 16, 'history_input': 'target',
+    'history_noise': 0.0, 'horizon': 20, 'image_size': None, 'input_noise': 0.0, 'kin_hidden': 32, 'lr': 0.001,
+    'memory': 'shared', 'patience': 5, 'predict_batch_size': 512, 'probabilistic': False, 'progress': True,
+    'random_state': 0, 'roi_channels': (16, 32), 'roi_features': 100, 'roi_hidden': 32, 'roi_size': 32,
+    'rotate_deg': 0.0, 'scene_dim': 1024, 'scene_hidden': 32, 'scene_input': 'features', 'select_s': None,
+    'shrink': False, 'state_residual': True, 'state_weight': 1.0, 'step_weighting': 'balanced', 't_obs': 20,
+    'time_jitter': 0.0, 'train_stride': 1, 'trajectory_norm': 'l2', 'trajectory_series': 'offsets',
+    'valid_stride': 2, 'variant': 'full', 'vision_dropout': 0.0, 'weight_decay': 0.0}
+"""``get_params(deep=False)`` of a default predictor before the groups existed: what the benchmark's cache
+keys, manifests and resume keys are made of (with the class's dotted path, unchanged)."""
+FLAT = sorted(DEFAULTS)
 
 TINY = dict(variant="kin", kin_hidden=8, decoder_hidden=12, epochs=2, batch_size=32, t_obs=10, horizon=5,
             train_stride=3, valid_stride=3, estimator_crossfit=0, progress=False)
@@ -86,14 +89,14 @@ def test_groups_given_whole_are_kept_and_conflicts_are_errors():
         DaVinciNetPredictor(epoch=3)
 
 
-def test_cache_keys_of_flat_configurations_are_unchanged():
-    # the keys the code before the groups gave these configurations (benchmarks/cache.py)
-    assert cache_key({"m": DaVinciNetPredictor()}) == \
-        "bf0e6aeb5ab815edd0ddf8290d2cd8e4cae3399927047b5d2e310851f3a80012"
-    quick = DaVinciNetPredictor(variant="kin", estimator=FusionKVE(modalities=("kinematics",)), **QUICK)
-    assert cache_key({"m": quick}) == "c95107286f4deca983b4fe3df7971e79dfb715230abcb0ad04567c11b8ad2be7"
-    paper = DaVinciNetPredictor(variant="kin", **{**PAPER, **RECIPE})
-    assert cache_key({"m": paper}) == "8b2abeb68a6b9d4993890523260519fc01c3ff148b28148c5088ee4745e9d712"
+def test_flat_params_are_those_of_before_the_groups():
+    # the benchmark's cache key of a configuration is made of these (benchmarks' canonical())
+    assert list(DaVinciNetPredictor().get_params(deep=False).items()) == list(DEFAULTS.items())
+    given = dict(variant="kin", kin_hidden=16, roi_channels=(8, 16), epochs=3, lr=3e-3, train_stride=10,
+                 base="kf-singer", shrink="per-step", angles=("drop", "sincos"), time_jitter=0.1, progress=False)
+    params = DaVinciNetPredictor(**given).get_params(deep=False)
+    assert params == {**DEFAULTS, **given}
+    assert all(params[k] is v for k, v in given.items())  # stored as given
 
 
 def _flat_state(pred) -> dict:
