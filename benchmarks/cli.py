@@ -314,7 +314,7 @@ def _cmd_report(args) -> int:
     from .report.crosstask import is_tasks_run, write_tasks_report
     from .studies.tasks import is_study, write_study_report
     from .report.figures.core import figure_methods as drawing
-    from .report.core import ReportError, load_run, method_order, write_report
+    from .report import ReportError, load_run, method_order, write_report
 
     shown = _figure_methods(args)
     try:

@@ -9,7 +9,7 @@ import pytest
 
 from benchmarks.report.figures import core as F
 from benchmarks.cli import main
-from benchmarks.report.core import method_order, summarize_run
+from benchmarks.report.cells import method_order, summarize_run
 
 FOLDS = ("B", "C", "D")
 AXES = ("x1", "y1", "z1", "x2", "y2", "z2")

@@ -24,7 +24,9 @@ import pytest
 
 from benchmarks.report import paper
 from benchmarks.cli import build_parser, main
-from benchmarks.report.core import load_cells, paper_comparison, table2, table3
+from benchmarks.report.cells import load_cells
+from benchmarks.report.comparison import paper_comparison
+from benchmarks.report.tables import table2, table3
 
 REPO = Path(__file__).resolve().parents[1]
 FIXTURE = REPO / "tests" / "data" / "paper_comparison"

@@ -9,10 +9,13 @@ import pytest
 from scipy.stats import bootstrap, wilcoxon
 
 from benchmarks.cli import main
-from benchmarks.report.core import (derived_rows, hold_limited, mark_cells, marks_note, md_cell, printed_decimals,
-                               quoted_number, row_decimals, summarize_run, summary_markdown, table2, table2b, table3,
-                               tex_cell)
-from benchmarks.report.stats import bootstrap_ci, summarize, wilcoxon_p
+from benchmarks.report.cells import summarize_run
+from benchmarks.report.formatting import md_cell, tex_cell
+from benchmarks.report.notes import hold_limited, marks_note
+from benchmarks.report.quoted import printed_decimals, quoted_number, row_decimals
+from benchmarks.report.stats import bootstrap_ci, derived_rows, mark_cells, summarize, wilcoxon_p
+from benchmarks.report.summary import summary_markdown
+from benchmarks.report.tables import table2, table2b, table3
 from test_paper import tex_problems
 from test_suite_fakes import fake_methods
 
@@ -153,7 +156,7 @@ def test_table3_has_accuracy_at_three_horizons_and_the_recognition_block():
 
 
 def test_table3_recognition_block_has_edit_and_segmental_f1_where_the_run_has_them():
-    from benchmarks.report.core import glossary
+    from benchmarks.report.glossary import glossary
 
     spec = _spec()
     seq = {"edit": [60.0 + i for i in range(6)], "f1_10": [70.0] * 6, "f1_25": [65.0] * 6,
@@ -429,7 +432,8 @@ def _with_mape_range(spec: dict) -> dict:
 
 def test_table2_gives_mape_as_a_share_of_the_range_and_the_papers_only_beside_its_rows():
     from benchmarks.report import paper
-    from benchmarks.report.core import glossary, paper_comparison
+    from benchmarks.report.comparison import paper_comparison
+    from benchmarks.report.glossary import glossary
 
     methods = MANIFEST["methods"]
     cells = summarize_run(rows_of(_with_mape_range(_spec())), MANIFEST, methods)

@@ -14,7 +14,7 @@ from benchmarks import registry
 from benchmarks.cli import main
 from benchmarks.config import ConfigError, parse_seeds, resolve_config
 from benchmarks.registry import MethodSpec
-from benchmarks.report.core import CELL_COLUMNS, SEED_CELL_COLUMNS
+from benchmarks.report.formatting import CELL_COLUMNS, SEED_CELL_COLUMNS
 from benchmarks.results import METRIC_COLUMNS, SEEDED_METRIC_COLUMNS, read_metrics
 from benchmarks.report.stats import summarize
 from benchmarks.run.suite import plan_run

@@ -11,7 +11,7 @@ in a new results folder::
     OUT/jobs/<name>/<fold>.csv         the submission's rows per fold
     OUT/samples/<method>/<fold>.npz    the submission's sample predictions, the others' copied
     OUT/leakage.md                     the leakage checks (:mod:`benchmarks.external.leakage`)
-    OUT/summary.md, tables/, figures/  :func:`benchmarks.report.core.write_report`, with the submission's
+    OUT/summary.md, tables/, figures/  :func:`benchmarks.report.write_report`, with the submission's
                                        section (how much was scored, the checks) at the end of summary.md
 
 The protocol comes from ``--windows EXPORT.json``, else the submission's sidecar, else
@@ -37,7 +37,7 @@ import numpy as np
 from ..config import ConfigError, parse_horizons
 from ..run.jobs import prediction_sample, score_forecasts
 from .leakage import diagnose, diagnostics_markdown, window_measures
-from ..report.core import ReportError, load_run, write_report
+from ..report import ReportError, load_run, write_report
 from ..results import atomic_write_bytes, atomic_write_text, job_paths, metrics_csv_text, safe_name, sort_key
 from .submission import SubmissionError, read_meta, read_submission  # noqa: F401  (SubmissionError re-exported)
 from .windows import export_protocol, fold_windows, load_trials, read_export

@@ -1,7 +1,7 @@
 """The report of a run of several tasks: one headline table over the tasks, a paired test, a figure.
 
 Each task folder of such a run (``OUT/tasks/<Task>/``) has its own report
-(:func:`benchmarks.report.core.write_report`). Over them this module writes
+(:func:`benchmarks.report.write.write_report`). Over them this module writes
 
 - ``tables/tasks_headline.{md,csv}``: per task, ``hold``, the best tuned filter and
   the best learned model (trajectory MAE, mean over x1..z2, at 0.5 / 1 / 2 s), the
@@ -33,9 +33,10 @@ import numpy as np
 
 from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 
-from .core import ReportError, load_cells, write_report
+from .cells import ReportError, load_cells
 from ..results import TASKS_DIR, atomic_write_text
 from .stats import AXIS_MEAN, wilcoxon_p
+from .write import write_report
 
 HEADLINE_S = (0.5, 1.0, 2.0)
 """The horizons (s) of the headline table."""
@@ -161,7 +162,7 @@ def choose_rows(cells: list[dict], manifest: dict, methods: list[str]) -> dict:
     Parameters
     ----------
     cells : list of dict
-        :func:`benchmarks.report.core.load_cells` of the task's folder.
+        :func:`benchmarks.report.cells.load_cells` of the task's folder.
     manifest : dict
     methods : list of str
         In table order (ties go to the first).
@@ -187,7 +188,7 @@ def headline_records(per_task: dict) -> list[dict]:
     Parameters
     ----------
     per_task : dict of str to tuple
-        ``{task: (cells, manifest, methods)}`` of :func:`benchmarks.report.core.load_cells`.
+        ``{task: (cells, manifest, methods)}`` of :func:`benchmarks.report.cells.load_cells`.
 
     Returns
     -------
@@ -447,7 +448,7 @@ def write_tasks_report(out, seed: int | None = None, quoted: bool = True, each: 
     seed : int, optional
         Bootstrap seed (each task run's seed by default).
     quoted : bool, default True
-        As for :func:`benchmarks.report.core.write_report`, for each task's report.
+        As for :func:`benchmarks.report.write.write_report`, for each task's report.
     each : bool, default True
         Also (re)write each task folder's own report.
 

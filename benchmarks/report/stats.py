@@ -27,18 +27,29 @@ values, with ``n_seeds`` (0 for a method run once).
 
 from __future__ import annotations
 
+import math
 import re
 import warnings
 from collections import defaultdict
 
 import numpy as np
-from scipy.stats import bootstrap, wilcoxon
+from scipy.stats import bootstrap, rankdata, wilcoxon
+
+from dvbase.forecast import TRAJECTORY
 
 LOWER_IS_BETTER = frozenset({"rmse", "mae", "mape", "mape_range", "brier", "nll", "ade", "fde",
                              "crps", "interval95", "energy", "ece", "log_loss"})
 HIGHER_IS_BETTER = frozenset({"accuracy", "macro_f1", "edit", "f1_10", "f1_25", "f1_50"})
 AXIS_MEAN = "xyz"
-_AXIS = re.compile(r"[xyz]\d+")
+"""The derived variable of a per-coordinate score: the mean over the coordinates x1..z2."""
+COORDINATE = re.compile(r"[xyz](\d+)")
+"""A camera-frame coordinate of an arm's end-effector (``x1`` .. ``z2``); its group is the arm.
+
+The coordinates are what :data:`AXIS_MEAN` averages; ``d1``, ``d2`` (the distance
+from the camera) and the per-arm variables (``arm1``) are not coordinates.
+"""
+ARM = re.compile(r"arm\d+")
+"""A per-arm variable (``arm1``, ``arm2``), what :data:`ARMS_MEAN` averages."""
 
 
 def better(metric: str) -> str | None:
@@ -64,7 +75,7 @@ def seed_values(rows: list[dict]) -> dict:
         at = (r["fold"], r.get("seed"))
         cells[key][at] = float(r["value"])
         # not MAPE: an axis whose positions pass near 0 would swamp the mean
-        if r["metric"] in ("rmse", "mae") and _AXIS.fullmatch(r["variable"]):
+        if r["metric"] in ("rmse", "mae") and COORDINATE.fullmatch(r["variable"]):
             axes[(r["method"], r["task"], r["horizon_step"], AXIS_MEAN, r["metric"])][at].append(
                 float(r["value"]))
     for key, per_job in axes.items():
@@ -225,3 +236,137 @@ def summarize(rows: list[dict], *, oracles=(), seed: int = 0, n_resamples: int =
             if k != best:
                 out[k]["p_vs_best"] = wilcoxon_p(cells[k], cells[best])
     return [out[k] for k in keys]
+
+
+# --------------------------------------------------------------------------- derived means, marks
+P_THRESHOLD = 0.05
+"""The Wilcoxon p below which :func:`mark_cells` marks a cell."""
+BETTER_MARK, WORSE_MARK = "▲", "▼"
+"""``▲`` / ``▼``: significantly better / worse than the best non-oracle method of the column."""
+ARMS_MEAN = "arms"
+"""The derived variable of a per-arm score: the mean over arm1, arm2 (:func:`derived_rows`)."""
+AXIS_SCORES = ("crps", "interval95")
+"""Per-coordinate proper scores, averaged over x1..z2 into ``xyz`` by :func:`derived_rows`."""
+ARM_SCORES = ("energy", "coverage95")
+"""Per-arm scores (variables arm1, arm2), averaged into ``arms`` by :func:`derived_rows`."""
+
+
+def mark_cells(cells: list[dict]) -> list[dict]:
+    """Set each cell's ``mark``: ``▲`` / ``▼`` when significantly better / worse than its column's best.
+
+    A cell is marked when its Wilcoxon p against the best non-oracle method of
+    its column (``p_vs_best`` of :func:`benchmarks.report.stats.summarize`) is below
+    :data:`P_THRESHOLD`. The direction is the test's, in the metric's sense
+    (:func:`benchmarks.report.stats.better`): the sign of the signed-rank sum of its
+    per-fold differences from the best (``folds``, as
+    :func:`benchmarks.report.cells.summarize_run` gives them), or of the difference of the means for cells without per-fold
+    values. The two agree unless a few users' large differences outweigh the
+    others' in the mean: then the mark follows the users. The best cell, an
+    oracle's cell (it reads the true labels: not a competitor) and a cell of a
+    column without a direction (coverage) get ``""``.
+
+    Parameters
+    ----------
+    cells : list of dict
+        Per-cell summaries; changed in place.
+
+    Returns
+    -------
+    list of dict
+        ``cells``.
+    """
+    best = {(c["task"], c["horizon_step"], c["variable"], c["metric"]): c for c in cells if c["best"]}
+    for c in cells:
+        c["mark"] = ""
+        p, ref = c["p_vs_best"], best.get((c["task"], c["horizon_step"], c["variable"], c["metric"]))
+        if c["best"] or c.get("oracle") or ref is None or not (math.isfinite(p) and p < P_THRESHOLD):
+            continue
+        sign = {"lower": 1.0, "higher": -1.0}.get(c.get("better") or better(c["metric"]) or "", 0.0)
+        if c.get("folds") and ref.get("folds"):
+            diff = sign * signed_rank_sum(c["folds"], ref["folds"])
+        else:
+            diff = sign * (c["mean"] - ref["mean"])
+        c["mark"] = WORSE_MARK if diff > 0 else BETTER_MARK if diff < 0 else ""
+    return cells
+
+
+def signed_rank_sum(a: dict, b: dict) -> float:
+    """The Wilcoxon signed-rank sum of ``a - b`` paired by fold: positive when ``a`` is mostly the larger.
+
+    Zero differences are left out (as :func:`benchmarks.report.stats.wilcoxon_p`'s test
+    does), ties get their mean rank.
+
+    Parameters
+    ----------
+    a, b : dict of str to float
+        Fold -> value.
+    """
+    d = np.array([a[f] - b[f] for f in sorted(set(a) & set(b))], dtype=np.float64)
+    d = d[d != 0]
+    return float(np.sum(np.sign(d) * rankdata(np.abs(d)))) if d.size else 0.0
+
+
+def derived_rows(rows: list[dict]) -> list[dict]:
+    """Metric rows of the derived means that Table IIb shows, per (method, fold, seed, step).
+
+    ``xyz``: the mean over the coordinates x1..z2 of :data:`AXIS_SCORES` (CRPS,
+    interval score), like :mod:`benchmarks.report.stats`' mean x,y,z of RMSE and MAE;
+    ``arms``: the mean over arm1, arm2 of :data:`ARM_SCORES` (energy score, 3-D
+    coverage95). A (fold, seed, step) enters only with every coordinate (arm)
+    the method has anywhere; a mean the rows already hold is not made again.
+
+    Parameters
+    ----------
+    rows : list of dict
+        ``metrics.csv`` rows.
+
+    Returns
+    -------
+    list of dict
+        New rows with the same keys, variable ``xyz`` or ``arms``, ``n`` the
+        smallest of their parts'.
+    """
+    groups: dict = defaultdict(list)
+    have = set()
+    for r in rows:
+        metric, var = r["metric"], r["variable"]
+        if r["task"] != TRAJECTORY or metric not in AXIS_SCORES + ARM_SCORES:
+            continue
+        kind = AXIS_MEAN if metric in AXIS_SCORES else ARMS_MEAN
+        if var == kind:
+            have.add((r["method"], metric))
+        elif (COORDINATE if kind == AXIS_MEAN else ARM).fullmatch(var):
+            groups[(r["method"], r["fold"], r.get("seed"), r["horizon_step"], metric)].append(r)
+    parts: dict = defaultdict(int)
+    for (method, *_, metric), group in groups.items():
+        parts[(method, metric)] = max(parts[(method, metric)], len({r["variable"] for r in group}))
+    out = []
+    for (method, *_, metric), group in groups.items():
+        if (method, metric) in have or len({r["variable"] for r in group}) < parts[(method, metric)]:
+            continue
+        out.append({**group[0], "variable": AXIS_MEAN if metric in AXIS_SCORES else ARMS_MEAN,
+                    "value": float(np.mean([r["value"] for r in group])), "n": min(int(r["n"]) for r in group)})
+    return out
+
+
+def variable_mean(cells: list[dict]) -> dict:
+    """The mean over variables of a group of cells: mean, band edges and per-fold values each averaged.
+
+    What a method without the ``xyz`` cell (targets not named x1..z2) gets as its
+    headline (:func:`benchmarks.report.figures.selection.headline_mae`). A fold
+    enters the per-fold mean only when every cell of the group has it.
+
+    Parameters
+    ----------
+    cells : list of dict
+        Cells of one method, task, metric and horizon, one per variable.
+
+    Returns
+    -------
+    dict
+        ``mean``, ``ci_low``, ``ci_high`` and ``folds`` (``{fold: value}``, in
+        fold order).
+    """
+    folds = set.intersection(*(set(c.get("folds") or {}) for c in cells))
+    return {**{k: float(np.mean([c[k] for c in cells])) for k in ("mean", "ci_low", "ci_high")},
+            "folds": {f: float(np.mean([c["folds"][f] for c in cells])) for f in sorted(folds)}}

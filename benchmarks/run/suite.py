@@ -60,7 +60,7 @@ from .executors import make_executor
 from .jobs import FoldData, Job, JobResult
 from ..pooling import SAME, UNSEEN, candidates, check_pooling, check_train_tasks
 from ..pooling import label as pooling_label
-from ..report.core import write_report
+from ..report import write_report
 from ..results import (atomic_write_bytes, atomic_write_text, check_resume, clean_partial, collect_rows, job_paths,
                       metrics_csv_text, sort_key)
 
