@@ -148,7 +148,7 @@ def _cmd_run(args) -> int:
     import json
 
     from .config import ConfigError, resolve_config
-    from .report.figures.core import figure_methods as drawing
+    from contextlib import nullcontext as drawing  # until the run passes figure_methods to write_report
     from .run.multitask import execute_tasks, is_multitask, plan_tasks
     from .run.suite import execute, plan_run, stderr_is_terminal
 
@@ -313,7 +313,6 @@ def _cmd_score(args) -> int:
 def _cmd_report(args) -> int:
     from .report.crosstask import is_tasks_run, write_tasks_report
     from .studies.tasks import is_study, write_study_report
-    from .report.figures.core import figure_methods as drawing
     from .report import ReportError, load_run, method_order, write_report
 
     shown = _figure_methods(args)
@@ -321,13 +320,12 @@ def _cmd_report(args) -> int:
         if shown is not None:  # before anything is written
             rows, manifest = load_run(args.dir)
             _check_figure_methods(shown, method_order(manifest, rows))
-        with drawing(shown):
-            if is_tasks_run(args.dir):  # each task's report, then the headline over the tasks
-                paths = write_tasks_report(args.dir, seed=args.seed, quoted=not args.no_quoted)
-                if is_study(args.dir):
-                    paths += write_study_report(args.dir, seed=args.seed)
-            else:
-                paths = write_report(args.dir, seed=args.seed, quoted=not args.no_quoted)
+        if is_tasks_run(args.dir):  # each task's report, then the headline over the tasks
+            paths = write_tasks_report(args.dir, seed=args.seed, quoted=not args.no_quoted, figure_methods=shown)
+            if is_study(args.dir):
+                paths += write_study_report(args.dir, seed=args.seed)
+        else:
+            paths = write_report(args.dir, seed=args.seed, quoted=not args.no_quoted, figure_methods=shown)
     except ReportError as e:
         raise UsageError(str(e)) from None
     print(f"wrote {len(paths)} files in {args.dir}: summary.md, tables/, figures/")

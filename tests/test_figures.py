@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from benchmarks.report.figures import core as F
+from benchmarks.report.figures import horizon, samples, selection, values
 from benchmarks.cli import main
 from benchmarks.report.cells import method_order, summarize_run
 
@@ -89,33 +89,33 @@ def labels(ax) -> list[str]:
 
 def test_families_come_from_the_factory_then_the_name():
     manifest = make_manifest()
-    assert {m: F.method_family(manifest, m) for m in ("hold", "kf-oracle", "conformal(kf-singer)", "hsmm",
+    assert {m: selection.method_family(manifest, m) for m in ("hold", "kf-oracle", "conformal(kf-singer)", "hsmm",
                                                         "fusion-kve", "gru-kf", "my-submission")} == {
         "hold": "reference", "kf-oracle": "kalman", "conformal(kf-singer)": "kalman", "hsmm": "markov",
         "fusion-kve": "davincinet", "gru-kf": "gru", "my-submission": "my-submission"}
     bare = {}  # an older manifest, without factories
-    assert [F.method_family(bare, m) for m in ("kf-ca", "semi-markov-oracle", "davincinet-state-q",
+    assert [selection.method_family(bare, m) for m in ("kf-ca", "semi-markov-oracle", "davincinet-state-q",
                                                "temperature(hsmm)", "persist-oracle", "fake-cv")] == [
         "kalman", "markov", "davincinet", "markov", "reference", "fake-cv"]
 
 
 def test_the_default_is_the_best_of_each_family_plus_hold_and_never_an_oracle(run):
     cells, manifest, methods = run
-    sel = F.default_selection(cells, manifest, methods)
+    sel = selection.default_selection(cells, manifest, methods)
     assert sel["trajectory"] == ["hold", "kf-singer", "davincinet-kin", "gru-kf", "my-submission"]
-    families = [F.method_family(manifest, m) for m in sel["trajectory"]]
+    families = [selection.method_family(manifest, m) for m in sel["trajectory"]]
     assert len(set(families)) == len(families)
     assert not any(manifest["method_info"][m]["oracle"] for m in sel["trajectory"])
     # fig5: the best of each family (by accuracy at 1 s), prior, and of three oracles the best one
     assert sel["state"] == ["prior", "hsmm", "davincinet-kin", "gru", "persist-oracle"]
     assert sel["estimate"] == ["hmm-filter", "fusion-kve"]
-    fig = F.fig_mae(cells, manifest, methods)
+    fig = horizon.fig_mae(cells, manifest, methods)
     head = fig.axes[-2]  # the headline panel (the legend's axes is last)
     assert head.get_title().startswith("headline: mean over x1..z2")
     assert labels(head) == ["hold (reference)", "kf-singer (Kalman)", "davincinet-kin (daVinciNet)",
                             "gru-kf (learned gru)", "my-submission"]
     assert "best of each family" in fig.get_suptitle()
-    styles = F.family_styles(manifest, sel["trajectory"])
+    styles = selection.family_styles(manifest, sel["trajectory"])
     assert len({str(s["linestyle"]) for s in styles.values()}) == len(styles)  # a line style per family
     drawn = [ln for ln in head.get_lines() if not ln.get_label().startswith("_")]
     assert [ln.get_marker() for ln in drawn] == [styles[m]["marker"] for m in sel["trajectory"]]
@@ -128,23 +128,23 @@ def test_the_default_is_the_best_of_each_family_plus_hold_and_never_an_oracle(ru
 
 def test_figure_methods_restrict_the_lines(run):
     cells, manifest, methods = run
-    fig = F.fig_mae(cells, manifest, methods, shown=["gru", "hold"])
+    fig = horizon.fig_mae(cells, manifest, methods, shown=["gru", "hold"])
     for ax in fig.axes:
         if ax.get_visible() and ax.get_lines():
             assert labels(ax) == ["gru (learned gru)", "hold (reference)"]
     assert "--figure-methods" in fig.get_suptitle()
-    fig = F.fig_accuracy(cells, manifest, methods, shown=["hold", "gru", "markov-oracle", "hmm-filter"])
+    fig = horizon.fig_accuracy(cells, manifest, methods, shown=["hold", "gru", "markov-oracle", "hmm-filter"])
     assert fig.axes[0].get_legend_handles_labels()[1] == [
         "gru (learned gru)", "markov-oracle (Markov/HMM, oracle)",
         "hmm-filter (Markov/HMM), recognition at 0 s"]  # hold has no states
     lines = {ln.get_label(): ln for ln in fig.axes[0].get_lines()}
     assert lines["markov-oracle (Markov/HMM, oracle)"].get_linestyle() == "--"
     assert lines["gru (learned gru)"].get_linestyle() == "-"
-    with F.figure_methods(["hold"]):  # what --figure-methods sets for the report
-        assert F.figure_selection(cells, manifest, methods) == {"trajectory": ["hold"], "state": [], "estimate": []}
-        assert F.fig_accuracy(cells, manifest, methods) is None
-        assert labels(F.fig_mae(cells, manifest, methods).axes[0]) == ["hold (reference)"]
-    assert F.figure_selection(cells, manifest, methods)["trajectory"][0] == "hold"  # the default again
+    sel = selection.figure_selection(cells, manifest, methods, ["hold"])  # what --figure-methods hands the report
+    assert sel == {"trajectory": ["hold"], "state": [], "estimate": []}
+    assert horizon.fig_accuracy(cells, manifest, methods, shown=sel["state"] + sel["estimate"]) is None
+    assert labels(horizon.fig_mae(cells, manifest, methods, shown=sel["trajectory"]).axes[0]) == ["hold (reference)"]
+    assert selection.figure_selection(cells, manifest, methods)["trajectory"][0] == "hold"  # the default again
 
 
 def test_a_forecaster_that_also_recognises_is_drawn_once_and_is_a_learned_gru():
@@ -156,9 +156,9 @@ def test_a_forecaster_that_also_recognises_is_drawn_once_and_is_a_learned_gru():
     manifest["methods"].append("rnn-filter")
     manifest["method_info"]["rnn-filter"] = {"factory": "davincinet.recognizer.RNNFilter", "oracle": False,
                                              "tasks": ["estimate", "state"]}
-    assert F.method_family(manifest, "rnn-filter") == F.method_family({}, "rnn-filter") == "gru"
+    assert selection.method_family(manifest, "rnn-filter") == selection.method_family({}, "rnn-filter") == "gru"
     methods = method_order(manifest, rows)
-    fig = F.fig_accuracy(summarize_run(rows, manifest, methods, seed=0), manifest, methods)
+    fig = horizon.fig_accuracy(summarize_run(rows, manifest, methods, seed=0), manifest, methods)
     shown = fig.axes[0].get_legend_handles_labels()[1]
     assert len(shown) == len(set(shown))  # selected as a forecaster and as a recogniser, drawn once as each
     assert {"rnn-filter (learned gru)", "rnn-filter (learned gru), recognition at 0 s"} <= set(shown)
@@ -166,7 +166,7 @@ def test_a_forecaster_that_also_recognises_is_drawn_once_and_is_a_learned_gru():
 
 def test_fig5_gives_each_family_a_colour_and_a_marker_and_dashes_the_oracles(run):
     cells, manifest, methods = run
-    fig = F.fig_accuracy(cells, manifest, methods)
+    fig = horizon.fig_accuracy(cells, manifest, methods)
     lines = [ln for ln in fig.axes[0].get_lines() if not ln.get_label().startswith("_")]
     assert [ln.get_label().split(" ")[0] for ln in lines] == ["prior", "hsmm", "davincinet-kin", "gru",
                                                               "persist-oracle"]
@@ -193,7 +193,7 @@ def test_the_strip_names_the_gestures_and_the_white_gaps(tmp_path):
     names = ("G1", "G2", "G3", "G4", "G5", "G6", "G8", "G9", "G10", "G11")
     # a JIGSAWS copy without a gesture list (like the shared one): the JIGSAWS vocabulary
     manifest = make_manifest(f"jigsaws:{tmp_path / 'Suturing'}", names, "jigsaws-suturing")
-    legend = _legend(F.fig_state_strip(_strip_samples(), "B", manifest, ["hsmm"]))
+    legend = _legend(samples.fig_state_strip(_strip_samples(), "B", manifest, ["hsmm"]))
     assert legend[0] == "G1 reaching for needle with right hand"
     assert "G10 loosening more suture" in legend
     assert legend[-1] == "white: no forecast yet (the first 2.9 s) / unlabeled frame"
@@ -201,21 +201,21 @@ def test_the_strip_names_the_gestures_and_the_white_gaps(tmp_path):
     (tmp_path / "Suturing").mkdir()
     (tmp_path / "Suturing" / "readme.txt").write_text("Gesture used in each task:\nSuturing: 1, 2, 3\n\n"
                                                       "G1: reach out\nG2 Positioning the needle\n")
-    legend = _legend(F.fig_state_strip(_strip_samples(), "B", manifest, ["hsmm"]))
+    legend = _legend(samples.fig_state_strip(_strip_samples(), "B", manifest, ["hsmm"]))
     assert legend[:3] == ["G1 reach out", "G2 Positioning the needle", "G3"]
     # the synthetic dataset's own vocabulary; a table dataset: the labels alone
     from dvbase.data.synthetic import STATE_DESCRIPTIONS
 
-    legend = _legend(F.fig_state_strip(_strip_samples(), "B", make_manifest(), ["hsmm"]))
+    legend = _legend(samples.fig_state_strip(_strip_samples(), "B", make_manifest(), ["hsmm"]))
     assert legend[0] == f"G1 {STATE_DESCRIPTIONS['G1']}"
-    legend = _legend(F.fig_state_strip(_strip_samples(), "B", make_manifest("table:spec.toml", names, "t"),
+    legend = _legend(samples.fig_state_strip(_strip_samples(), "B", make_manifest("table:spec.toml", names, "t"),
                                        ["hsmm"]))
     assert legend[:2] == ["G1", "G2"]
 
 
 def test_the_per_user_figure_has_one_x_position_per_fold(run):
     cells, manifest, methods = run
-    fig = F.fig_per_user(cells, manifest, methods)
+    fig = horizon.fig_per_user(cells, manifest, methods)
     mae_ax, acc_ax = fig.axes
     for ax in (mae_ax, acc_ax):
         assert [t.get_text() for t in ax.get_xticklabels()] == list(FOLDS)
@@ -224,8 +224,25 @@ def test_the_per_user_figure_has_one_x_position_per_fold(run):
     assert labels(mae_ax)[0] == "hold (reference)" and labels(acc_ax)[0] == "prior (reference)"
     hold = mae_ax.get_lines()[0].get_ydata()  # user D's mean MAE over x1..z2 at 1 s
     assert np.isclose(hold[2], np.mean([5.0 * (1 + 0.05 * j) for j in range(6)]) * 1.3)
-    fig = F.fig_per_user(cells, manifest, methods, shown=["gru"])
+    fig = horizon.fig_per_user(cells, manifest, methods, shown=["gru"])
     assert [labels(ax) for ax in fig.axes] == [["gru (learned gru)"], ["gru (learned gru)"]]
+
+
+def test_the_per_user_numbers_are_computed_without_a_figure(run):
+    cells, manifest, methods = run
+    (traj, mae, scale, _, task, _), (state, acc, *_) = values.per_user_panels(cells, manifest, methods)
+    assert task == "trajectory" and scale == 1.0 and traj[0] == "hold" and state[0] == "prior"
+    assert list(mae["hold"]) == list(FOLDS)  # user D: the mean over x1..z2 at 1 s
+    assert np.isclose(mae["hold"]["D"], np.mean([5.0 * (1 + 0.05 * j) for j in range(6)]) * 1.3)
+
+
+def test_the_selection_and_the_numbers_need_no_matplotlib():
+    import subprocess
+    import sys
+
+    code = ("import sys, benchmarks.report.figures.selection, benchmarks.report.figures.values; "
+            "sys.exit('matplotlib' in sys.modules)")
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 
 
 # ------------------------------------------------------------------ --figure-methods on the command line
@@ -244,13 +261,13 @@ def drawn(monkeypatch):
     """The ``shown`` of every fig4 / fig5 the report draws."""
     seen = {"fig_mae": [], "fig_accuracy": []}
     for name in seen:
-        original = getattr(F, name)
+        original = getattr(horizon, name)
 
         def record(*args, _name=name, _original=original, **kw):
             seen[_name].append(kw.get("shown"))
             return _original(*args, **kw)
 
-        monkeypatch.setattr(F, name, record)
+        monkeypatch.setattr(horizon, name, record)
     return seen
 
 

@@ -324,7 +324,7 @@ def test_a_synthetic_run_carries_no_quoted_rows(tmp_path, monkeypatch):
 
 
 def test_fig4_marks_the_papers_values_at_1_s(fixture_cells):
-    from benchmarks.report.figures.core import fig_mae
+    from benchmarks.report.figures.horizon import fig_mae
 
     cells, manifest, methods = fixture_cells
     fig = fig_mae(cells, manifest, methods, paper.quoted_for(manifest))

@@ -34,6 +34,7 @@ import numpy as np
 from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 
 from .cells import ReportError, load_cells
+from .figures.selection import method_family
 from ..results import TASKS_DIR, atomic_write_text
 from .stats import AXIS_MEAN, wilcoxon_p
 from .write import write_report
@@ -43,7 +44,7 @@ HEADLINE_S = (0.5, 1.0, 2.0)
 TEST_S = 1.0
 """The horizon (s) of the paired tests and of the rows they pair."""
 LEARNED = ("gru", "davincinet")
-"""The families of learned methods (:func:`benchmarks.report.figures.core.method_family`)."""
+"""The families of learned methods (:func:`benchmarks.report.figures.selection.method_family`)."""
 
 
 def task_folders(out) -> list[str]:
@@ -74,8 +75,6 @@ def is_tasks_run(out) -> bool:
 
 
 def _family(manifest: dict, method: str) -> str:
-    from .figures.core import method_family  # matplotlib only where a figure is drawn
-
     return method_family(manifest, method)
 
 
@@ -398,8 +397,8 @@ def fig_tasks_ratio(per_task: dict):
     """
     from matplotlib.figure import Figure
 
-    from .figures.core import _label, family_styles
     from .figures.plotting import legend_below
+    from .figures.selection import family_styles, legend_label
 
     curves = ratio_curves(per_task)
     tasks = [t for t, c in curves.items() if c]
@@ -415,7 +414,7 @@ def fig_tasks_ratio(per_task: dict):
             st = styles[m]
             (line,) = ax.plot(s, r, color=st["color"], linestyle=st["linestyle"], marker=st["marker"],
                               mfc=st["mfc"], markevery=max(1, len(s) // 5), lw=1.4, ms=4)
-            seen.setdefault(_label(m, st), line)
+            seen.setdefault(legend_label(m, st), line)
         ax.axhline(1.0, color="0.4", lw=0.8)
         ax.set_title(task, fontsize=10)
         ax.set_xlabel("horizon (s)")
@@ -438,7 +437,8 @@ def load_tasks(out, seed: int | None = None) -> dict:
     return {t: load_cells(Path(out) / TASKS_DIR / t, seed) for t in task_folders(out)}
 
 
-def write_tasks_report(out, seed: int | None = None, quoted: bool = True, each: bool = True) -> list[Path]:
+def write_tasks_report(out, seed: int | None = None, quoted: bool = True, each: bool = True,
+                       figure_methods=None) -> list[Path]:
     """Write the cross-task headline, the figure and ``summary.md`` of a run of several tasks.
 
     Parameters
@@ -451,6 +451,9 @@ def write_tasks_report(out, seed: int | None = None, quoted: bool = True, each: 
         As for :func:`benchmarks.report.write.write_report`, for each task's report.
     each : bool, default True
         Also (re)write each task folder's own report.
+    figure_methods : list of str, optional
+        The methods each task's figures draw (``--figure-methods``,
+        :func:`benchmarks.report.write.write_report`); None: each one's default selection.
 
     Returns
     -------
@@ -462,7 +465,7 @@ def write_tasks_report(out, seed: int | None = None, quoted: bool = True, each: 
     ReportError
         ``out`` holds no run of several tasks, or no task of it has results.
     """
-    from .figures.core import _save
+    from .figures.plotting import save
 
     out = Path(out)
     tasks = task_folders(out)
@@ -471,7 +474,7 @@ def write_tasks_report(out, seed: int | None = None, quoted: bool = True, each: 
     written = []
     if each:
         for t in tasks:
-            written += write_report(out / TASKS_DIR / t, seed=seed, quoted=quoted)
+            written += write_report(out / TASKS_DIR / t, seed=seed, quoted=quoted, figure_methods=figure_methods)
     per_task = load_tasks(out, seed)
     records = headline_records(per_task)
     tests = paired_tests(per_task)
@@ -480,7 +483,7 @@ def write_tasks_report(out, seed: int | None = None, quoted: bool = True, each: 
         atomic_write_text(out / "tables" / name, text)
         written.append(out / "tables" / name)
     fig = fig_tasks_ratio(per_task)
-    figures = _save(fig, out, "fig_tasks_ratio") if fig is not None else []
+    figures = save(fig, out, "fig_tasks_ratio") if fig is not None else []
     written += figures
     links = "\n".join(f"- {t}: [tasks/{t}/summary.md]({TASKS_DIR}/{t}/summary.md)" for t in tasks)
     figure = "\n".join(f"![{p.stem}]({p.relative_to(out).as_posix()})" for p in figures if p.suffix == ".png")

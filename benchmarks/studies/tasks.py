@@ -296,7 +296,7 @@ def write_study_report(out, seed: int | None = None) -> list[Path]:
     list of Path
         The files written.
     """
-    from ..report.figures.core import _save
+    from ..report.figures.plotting import save
 
     out = Path(out)
     written = []
@@ -307,7 +307,7 @@ def write_study_report(out, seed: int | None = None) -> list[Path]:
         written.append(out / name)
     fig = fig_tasks_study(records)
     if fig is not None:
-        written += _save(fig, out, "fig_tasks_study")
+        written += save(fig, out, "fig_tasks_study")
     return written
 
 

@@ -41,7 +41,7 @@ from dvbase.forecast import TRAJECTORY
 
 from .. import registry
 from ..config import ConfigError, RunConfig
-from ..report.figures.core import _colours, _legend_below, _save
+from ..report.figures.plotting import colours as palette, legend_below, save
 from ..run.jobs import FoldData, Job, job_name, run_job
 from ..results import atomic_write_text, check_resume, clean_partial, safe_name
 from ..report.stats import AXIS_MEAN, seed_values
@@ -514,7 +514,7 @@ def fig_users(plan: StudyPlan, rows: list) -> Figure | None:
         return None
     hs = _horizons(plan, rows)
     methods = [m for m in plan.methods if m in c]
-    colours = dict(zip(methods, _colours(len(methods))))
+    colours = dict(zip(methods, palette(len(methods))))
     fig = Figure(figsize=(11, 4.2))
     axes = fig.subplots(1, len(hs))
     for ax, h in zip(axes, hs):
@@ -536,7 +536,7 @@ def fig_users(plan: StudyPlan, rows: list) -> Figure | None:
     axes[0].set_ylabel("MAE, mean over x1..z2 (mm)")
     fig.suptitle(f"Learning curve ({plan.trials.name}): held-out MAE vs training users, "
                  "mean over LOUO folds × seeds, band: ± sd", fontsize=10)
-    _legend_below(fig, *axes[0].get_legend_handles_labels(), ncol=4)
+    legend_below(fig, *axes[0].get_legend_handles_labels(), ncol=4)
     return fig
 
 
@@ -560,6 +560,6 @@ def write_outputs(plan: StudyPlan, rows: list) -> list:
     paths = [out / "users.csv", out / "users.md"]
     fig = fig_users(plan, rows)
     if fig is not None:
-        paths += _save(fig, out, "users")
+        paths += save(fig, out, "users")
     return paths
 

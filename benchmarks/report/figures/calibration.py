@@ -6,9 +6,9 @@
 - ``fig_coverage_horizon``: the 95 % region's coverage against the horizon, per arm;
 - ``fig_state_reliability``: the state forecasts' reliability diagram at 1 s (the
   share of correct top-label forecasts per confidence bin, pooled over every fold);
-- (``fig_conformal_sample``, a method's own 95 % regions beside those of its
-  ``conformal(...)`` wrapper, is drawn by :mod:`benchmarks.report.figures.core` from
-  :func:`conformal_pairs`.)
+- ``fig_conformal_sample``: a method's own 95 % regions beside those of its
+  ``conformal(...)`` wrapper (:func:`conformal_pairs`), on the sample window of
+  :func:`benchmarks.report.figures.trajectory.fig_trajectory`.
 
 The coverage curves come from the ``coverage{LL}`` rows of ``per_horizon.csv``
 (variables ``arm1``, ``arm2``), the reliability bins from every job's sample
@@ -27,6 +27,7 @@ from dvbase.forecast import STATE, TRAJECTORY
 from dvbase.metrics import ReliabilityBins
 
 from .plotting import colours, legend_below
+from .trajectory import fig_trajectory
 from ...results import is_oracle, sample_path
 
 LEVELS = (50, 80, 90, 95, 99)
@@ -228,3 +229,29 @@ def conformal_pairs(methods) -> list[tuple[str, str]]:
         if hit and hit.group(1) in methods:
             pairs.append((hit.group(1), m))
     return pairs
+
+
+def fig_conformal_sample(samples: dict, fold: str, manifest, methods) -> Figure | None:
+    """The first conformal pair's forecast path: the method's own 95 % regions beside the calibrated ones.
+
+    Parameters
+    ----------
+    samples : dict of str to dict
+        Per method, the arrays of :func:`benchmarks.run.jobs.prediction_sample`.
+    fold : str
+    manifest : dict
+    methods : list of str
+
+    Returns
+    -------
+    Figure or None
+        None when the run has no method next to its ``conformal(...)`` wrapper.
+    """
+    for pair in conformal_pairs(methods):
+        if all("traj_mean" in samples.get(m, {}) for m in pair):
+            fig = fig_trajectory(samples, fold, manifest, list(pair))
+            if fig is not None:
+                fig.suptitle(f"{pair[0]}: its own 95 % regions and those calibrated by {pair[1]} "
+                             f"(held-out user {fold})", fontsize=10)
+                return fig
+    return None

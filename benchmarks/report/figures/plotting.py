@@ -1,8 +1,48 @@
-"""Small plotting helpers shared by the report's figure modules (colours, a legend under the axes)."""
+"""Small plotting helpers shared by the report's figure modules and the studies: colours, a legend, saving.
+
+matplotlib is imported where a helper draws, so that importing this module needs none.
+"""
 
 from __future__ import annotations
 
-from matplotlib.figure import Figure
+import io
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from ...results import atomic_write_bytes
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+
+def save(fig: Figure, out: Path, stem: str) -> list[Path]:
+    """Write ``fig`` as ``out/figures/<stem>.png`` (150 dpi) and ``.pdf`` (no creation date), atomically.
+
+    Parameters
+    ----------
+    fig : Figure
+        A figure without a canvas (an Agg one is attached).
+    out : Path
+        The results folder.
+    stem : str
+        The file name without its suffix.
+
+    Returns
+    -------
+    list of Path
+        The PNG and the PDF.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig)
+    paths = []
+    for ext, kw in (("png", {"dpi": 150}), ("pdf", {"metadata": {"CreationDate": None}})):
+        buf = io.BytesIO()
+        fig.savefig(buf, format=ext, **kw)
+        path = out / "figures" / f"{stem}.{ext}"
+        atomic_write_bytes(path, buf.getvalue())
+        paths.append(path)
+    return paths
 
 
 def colours(n: int) -> list:
