@@ -383,8 +383,9 @@ def write_score(out: Path, ctx: ScoreContext, sub, rows: list, samples: dict, di
     manifest = score_manifest(ctx, sub, diag, seconds)
     atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=2, default=str) + "\n")
     section = submission_markdown(ctx, sub, diag)
-    atomic_write_text(out / "leakage.md", f"# Leakage checks: `{sub.method}`\n\n" + section + "\n")
-    write_report(out, seed=int(manifest.get("seed", 0)))  # it appends the section, read from leakage.md
+    leakage = f"# Leakage checks: `{sub.method}`\n\n" + section + "\n"
+    atomic_write_text(out / "leakage.md", leakage)
+    write_report(out, seed=int(manifest.get("seed", 0)), leakage=leakage)  # it appends the section
 
 
 def score_submission(submission, *, windows=None, against=None, methods=None, dataset=None, out=None,
