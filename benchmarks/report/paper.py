@@ -14,7 +14,7 @@ file and the field, and never reaches a report.
 horizon step 10 (1 s at 10 Hz), MAE and RMSE in mm, MAPE in % (metric ``mape``, the
 paper's mean ``|e / y|``: compared with the suite's ``mape``, never its ``mape_range``),
 accuracy as a fraction like the suite's, and ``n`` = 0 (the paper gives no count). The report
-(:mod:`benchmarks.report.core`) shows them beside a run whose protocol is the paper's
+(:mod:`benchmarks.report.tables`, :mod:`benchmarks.report.comparison`) shows them beside a run whose protocol is the paper's
 (:func:`protocol_mismatch`): JIGSAWS Suturing at 10 Hz, T_obs = 20 and a scored 1 s
 step. They are never summarised: no mean over folds, no CI, no test, never bold.
 """
