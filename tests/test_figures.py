@@ -9,7 +9,7 @@ import pytest
 
 from benchmarks.report.figures import horizon, samples, selection, values
 from benchmarks.cli import main
-from benchmarks.report.cells import method_order, summarize_run
+from benchmarks.report.cells import RunCells, method_order, summarize_run
 
 FOLDS = ("B", "C", "D")
 AXES = ("x1", "y1", "z1", "x2", "y2", "z2")
@@ -79,7 +79,7 @@ def make_manifest(spec="synthetic", names=tuple(f"G{i}" for i in range(1, 9)), n
 def run():
     rows, manifest = make_rows(), make_manifest()
     methods = method_order(manifest, rows)
-    return summarize_run(rows, manifest, methods, seed=0), manifest, methods
+    return RunCells(summarize_run(rows, manifest, methods, seed=0), manifest, methods)
 
 
 def labels(ax) -> list[str]:
@@ -101,7 +101,7 @@ def test_families_come_from_the_factory_then_the_name():
 
 def test_the_default_is_the_best_of_each_family_plus_hold_and_never_an_oracle(run):
     cells, manifest, methods = run
-    sel = selection.default_selection(cells, manifest, methods)
+    sel = selection.default_selection(run)
     assert sel["trajectory"] == ["hold", "kf-singer", "davincinet-kin", "gru-kf", "my-submission"]
     families = [selection.method_family(manifest, m) for m in sel["trajectory"]]
     assert len(set(families)) == len(families)
@@ -109,7 +109,7 @@ def test_the_default_is_the_best_of_each_family_plus_hold_and_never_an_oracle(ru
     # fig5: the best of each family (by accuracy at 1 s), prior, and of three oracles the best one
     assert sel["state"] == ["prior", "hsmm", "davincinet-kin", "gru", "persist-oracle"]
     assert sel["estimate"] == ["hmm-filter", "fusion-kve"]
-    fig = horizon.fig_mae(cells, manifest, methods)
+    fig = horizon.fig_mae(run)
     head = fig.axes[-2]  # the headline panel (the legend's axes is last)
     assert head.get_title().startswith("headline: mean over x1..z2")
     assert labels(head) == ["hold (reference)", "kf-singer (Kalman)", "davincinet-kin (daVinciNet)",
@@ -128,23 +128,23 @@ def test_the_default_is_the_best_of_each_family_plus_hold_and_never_an_oracle(ru
 
 def test_figure_methods_restrict_the_lines(run):
     cells, manifest, methods = run
-    fig = horizon.fig_mae(cells, manifest, methods, shown=["gru", "hold"])
+    fig = horizon.fig_mae(run, shown=["gru", "hold"])
     for ax in fig.axes:
         if ax.get_visible() and ax.get_lines():
             assert labels(ax) == ["gru (learned gru)", "hold (reference)"]
     assert "--figure-methods" in fig.get_suptitle()
-    fig = horizon.fig_accuracy(cells, manifest, methods, shown=["hold", "gru", "markov-oracle", "hmm-filter"])
+    fig = horizon.fig_accuracy(run, shown=["hold", "gru", "markov-oracle", "hmm-filter"])
     assert fig.axes[0].get_legend_handles_labels()[1] == [
         "gru (learned gru)", "markov-oracle (Markov/HMM, oracle)",
         "hmm-filter (Markov/HMM), recognition at 0 s"]  # hold has no states
     lines = {ln.get_label(): ln for ln in fig.axes[0].get_lines()}
     assert lines["markov-oracle (Markov/HMM, oracle)"].get_linestyle() == "--"
     assert lines["gru (learned gru)"].get_linestyle() == "-"
-    sel = selection.figure_selection(cells, manifest, methods, ["hold"])  # what --figure-methods hands the report
+    sel = selection.figure_selection(run, ["hold"])  # what --figure-methods hands the report
     assert sel == {"trajectory": ["hold"], "state": [], "estimate": []}
-    assert horizon.fig_accuracy(cells, manifest, methods, shown=sel["state"] + sel["estimate"]) is None
-    assert labels(horizon.fig_mae(cells, manifest, methods, shown=sel["trajectory"]).axes[0]) == ["hold (reference)"]
-    assert selection.figure_selection(cells, manifest, methods)["trajectory"][0] == "hold"  # the default again
+    assert horizon.fig_accuracy(run, shown=sel["state"] + sel["estimate"]) is None
+    assert labels(horizon.fig_mae(run, shown=sel["trajectory"]).axes[0]) == ["hold (reference)"]
+    assert selection.figure_selection(run)["trajectory"][0] == "hold"  # the default again
 
 
 def test_a_forecaster_that_also_recognises_is_drawn_once_and_is_a_learned_gru():
@@ -158,7 +158,7 @@ def test_a_forecaster_that_also_recognises_is_drawn_once_and_is_a_learned_gru():
                                              "tasks": ["estimate", "state"]}
     assert selection.method_family(manifest, "rnn-filter") == selection.method_family({}, "rnn-filter") == "gru"
     methods = method_order(manifest, rows)
-    fig = horizon.fig_accuracy(summarize_run(rows, manifest, methods, seed=0), manifest, methods)
+    fig = horizon.fig_accuracy(RunCells(summarize_run(rows, manifest, methods, seed=0), manifest, methods))
     shown = fig.axes[0].get_legend_handles_labels()[1]
     assert len(shown) == len(set(shown))  # selected as a forecaster and as a recogniser, drawn once as each
     assert {"rnn-filter (learned gru)", "rnn-filter (learned gru), recognition at 0 s"} <= set(shown)
@@ -166,7 +166,7 @@ def test_a_forecaster_that_also_recognises_is_drawn_once_and_is_a_learned_gru():
 
 def test_fig5_gives_each_family_a_colour_and_a_marker_and_dashes_the_oracles(run):
     cells, manifest, methods = run
-    fig = horizon.fig_accuracy(cells, manifest, methods)
+    fig = horizon.fig_accuracy(run)
     lines = [ln for ln in fig.axes[0].get_lines() if not ln.get_label().startswith("_")]
     assert [ln.get_label().split(" ")[0] for ln in lines] == ["prior", "hsmm", "davincinet-kin", "gru",
                                                               "persist-oracle"]
@@ -215,7 +215,7 @@ def test_the_strip_names_the_gestures_and_the_white_gaps(tmp_path):
 
 def test_the_per_user_figure_has_one_x_position_per_fold(run):
     cells, manifest, methods = run
-    fig = horizon.fig_per_user(cells, manifest, methods)
+    fig = horizon.fig_per_user(run)
     mae_ax, acc_ax = fig.axes
     for ax in (mae_ax, acc_ax):
         assert [t.get_text() for t in ax.get_xticklabels()] == list(FOLDS)
@@ -224,13 +224,13 @@ def test_the_per_user_figure_has_one_x_position_per_fold(run):
     assert labels(mae_ax)[0] == "hold (reference)" and labels(acc_ax)[0] == "prior (reference)"
     hold = mae_ax.get_lines()[0].get_ydata()  # user D's mean MAE over x1..z2 at 1 s
     assert np.isclose(hold[2], np.mean([5.0 * (1 + 0.05 * j) for j in range(6)]) * 1.3)
-    fig = horizon.fig_per_user(cells, manifest, methods, shown=["gru"])
+    fig = horizon.fig_per_user(run, shown=["gru"])
     assert [labels(ax) for ax in fig.axes] == [["gru (learned gru)"], ["gru (learned gru)"]]
 
 
 def test_the_per_user_numbers_are_computed_without_a_figure(run):
     cells, manifest, methods = run
-    (traj, mae, scale, _, task, _), (state, acc, *_) = values.per_user_panels(cells, manifest, methods)
+    (traj, mae, scale, _, task, _), (state, acc, *_) = values.per_user_panels(run)
     assert task == "trajectory" and scale == 1.0 and traj[0] == "hold" and state[0] == "prior"
     assert list(mae["hold"]) == list(FOLDS)  # user D: the mean over x1..z2 at 1 s
     assert np.isclose(mae["hold"]["D"], np.mean([5.0 * (1 + 0.05 * j) for j in range(6)]) * 1.3)

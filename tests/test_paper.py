@@ -24,7 +24,7 @@ import pytest
 
 from benchmarks.report import paper
 from benchmarks.cli import build_parser, main
-from benchmarks.report.cells import load_cells
+from benchmarks.report.cells import RunCells, load_cells
 from benchmarks.report.comparison import paper_comparison
 from benchmarks.report.tables import table2, table3
 
@@ -158,8 +158,8 @@ def fixture_cells():
 def test_quoted_rows_sit_under_a_rule_never_bold_never_tested(fixture_cells):
     cells, manifest, methods = fixture_cells
     quoted = paper.quoted_for(manifest)
-    plain = table2(cells, manifest, methods)
-    t2 = table2(cells, manifest, methods, quoted)
+    plain = table2(RunCells(cells, manifest, methods))
+    t2 = table2(RunCells(cells, manifest, methods), quoted)
     md = t2["md"].splitlines()
     rule = md.index("| *quoted from Qin et al. 2020, not computed here* |" + " |" * 10)
     assert md[rule + 1] == ("| daVinciNet (paper, H_kin) | RMSE (mm) | 2.81 | 2.42 | 3.28 | 4.16 | 3.80 | 4.26 | "
@@ -177,7 +177,7 @@ def test_quoted_rows_sit_under_a_rule_never_bold_never_tested(fixture_cells):
     assert all(r["best"] == "False" and r["ci_low"] == "nan" and r["n_folds"] == "0" for r in quoted_recs)
     assert [r for r in recs if r["source"] == "computed"] == \
         [{**r, "source": "computed"} for r in csv.DictReader(io.StringIO(plain["csv"]))]
-    t3 = table3(cells, manifest, methods, quoted)
+    t3 = table3(RunCells(cells, manifest, methods), quoted)
     assert "| daVinciNet (paper, Q+Fusion-KVE) | 84.3 |" in t3["md"]  # as the paper prints it
     assert t3["md"].index("| semi-markov-oracle |") < t3["md"].index("*quoted from Qin et al. 2020")
 
@@ -327,21 +327,22 @@ def test_fig4_marks_the_papers_values_at_1_s(fixture_cells):
     from benchmarks.report.figures.horizon import fig_mae
 
     cells, manifest, methods = fixture_cells
-    fig = fig_mae(cells, manifest, methods, paper.quoted_for(manifest))
+    fig = fig_mae(RunCells(cells, manifest, methods), paper.quoted_for(manifest))
     ax = fig.axes[3]  # d1
     marks = [line for line in ax.get_lines() if line.get_label().startswith("paper (quoted)")]
     assert [m.get_label() for m in marks] == ["paper (quoted), H_kin", "paper (quoted), H_scene+H_kin",
                                               "paper (quoted), Q"]
     assert [tuple(m.get_xydata()[0]) for m in marks] == [(1.0, 3.70), (1.0, 3.50), (1.0, 3.09)]
     assert all(m.get_markerfacecolor() == "none" for m in marks)
-    assert not any(line.get_label().startswith("paper") for line in fig_mae(cells, manifest, methods).axes[3].get_lines())
+    plain = fig_mae(RunCells(cells, manifest, methods))
+    assert not any(line.get_label().startswith("paper") for line in plain.axes[3].get_lines())
 
 
 # ------------------------------------------------------------------ docs/reproduce.md
 def fixture_comparison() -> str:
     """The comparison table of docs/reproduce.md, made from the fixture and the package data."""
     cells, manifest, methods = load_cells(FIXTURE)
-    return paper_comparison(cells, manifest, methods, paper.quoted_for(manifest))
+    return paper_comparison(RunCells(cells, manifest, methods), paper.quoted_for(manifest))
 
 
 def test_reproduce_md_shows_the_comparison_the_code_makes():

@@ -9,7 +9,7 @@ import pytest
 from scipy.stats import bootstrap, wilcoxon
 
 from benchmarks.cli import main
-from benchmarks.report.cells import summarize_run
+from benchmarks.report.cells import RunCells, summarize_run
 from benchmarks.report.formatting import md_cell, tex_cell
 from benchmarks.report.notes import hold_limited, marks_note
 from benchmarks.report.quoted import printed_decimals, quoted_number, row_decimals
@@ -111,7 +111,7 @@ def test_summarize_finds_the_best_and_tests_against_it():
 
 def test_table2_has_the_papers_shape_marks_and_formats():
     cells = summarize(rows_of(_spec()), oracles=["persist-oracle"], seed=0)
-    t2 = table2(cells, MANIFEST, MANIFEST["methods"])
+    t2 = table2(RunCells(cells, MANIFEST, MANIFEST["methods"]))
     md = t2["md"]
     assert "Table II: trajectory prediction at 1 s" in md
     assert "| method | metric | x1 | y1 | z1 | d1 | x2 | y2 | z2 | d2 | mean x,y,z |" in md
@@ -139,7 +139,7 @@ def test_table2_has_the_papers_shape_marks_and_formats():
 
 def test_table3_has_accuracy_at_three_horizons_and_the_recognition_block():
     cells = summarize(rows_of(_spec()), oracles=["persist-oracle"], seed=0)
-    t3 = table3(cells, MANIFEST, MANIFEST["methods"])
+    t3 = table3(RunCells(cells, MANIFEST, MANIFEST["methods"]))
     md = t3["md"]
     assert "| method | accuracy 0.5 s | accuracy 1 s | accuracy 2 s | macro-F1 1 s | Brier 1 s |" in md
     assert "| markov | **47.5** ± 1.9 [" in md  # 0.5 s: 0.45 + 0.01 i
@@ -169,7 +169,7 @@ def test_table3_recognition_block_has_edit_and_segmental_f1_where_the_run_has_th
     spec["markov"] |= {("state", 10, "state", m): [40.0] * 6 for m in seq}
     manifest = {**MANIFEST, "methods": MANIFEST["methods"] + ["hsmm-filter"]}
     cells = summarize_run(rows_of(spec), manifest, manifest["methods"])
-    t3 = table3(cells, manifest, manifest["methods"])
+    t3 = table3(RunCells(cells, manifest, manifest["methods"]))
     md = t3["md"]
     assert ("| method | accuracy | macro-F1 | Brier | Edit | F1@10 | F1@25 | F1@50 |\n"
             "|---|---|---|---|---|---|---|---|") in md
@@ -194,8 +194,8 @@ def test_table3_recognition_block_has_edit_and_segmental_f1_where_the_run_has_th
     text = "\n".join(glossary(t3["body"], {c["metric"] for c in cells}))
     assert "- **Edit**: the edit score" in text and "- **F1@10, F1@25, F1@50**: the segmental F1" in text
     assert "  - **edit, f1_10, f1_25, f1_50**: " in text
-    assert "**Edit**" not in "\n".join(glossary(table3(summarize_run(rows_of(_spec()), MANIFEST, MANIFEST["methods"]),
-                                                       MANIFEST, MANIFEST["methods"])["body"]))
+    run = RunCells(summarize_run(rows_of(_spec()), MANIFEST, MANIFEST["methods"]), MANIFEST, MANIFEST["methods"])
+    assert "**Edit**" not in "\n".join(glossary(table3(run)["body"]))
 
 
 @pytest.fixture(scope="module")
@@ -305,13 +305,13 @@ def test_a_method_tuned_to_hold_gets_a_note_under_table2():
     manifest = {**MANIFEST, "methods": ["hold", "kf-cv", "kf-ca", "kf_cv"]}
     cells = summarize_run(rows_of(spec), manifest, manifest["methods"])
     assert hold_limited(cells, manifest["methods"]) == ["kf-ca"]  # kf-cv is 1e-6 mm off in one fold
-    t2 = table2(cells, manifest, manifest["methods"])
+    t2 = table2(RunCells(cells, manifest, manifest["methods"]))
     note = ("`kf-ca` is tuned to hold (its fitted noise chose the hold limit): its MAE equals `hold`'s in every "
             "fold at every step (within 1e-9 mm).")
     assert t2["notes"] == [note] and t2["md"].rstrip().endswith(note)
     assert "\\texttt{kf-ca} is tuned to hold" in t2["tex"]
     # without per-fold values (cells straight from summarize) there is no evidence, so no note
-    assert table2(summarize(rows_of(spec)), manifest, manifest["methods"])["notes"] == []
+    assert table2(RunCells(summarize(rows_of(spec)), manifest, manifest["methods"]))["notes"] == []
 
 
 PROPER = (("crps", ("x1", "y1", "z1", "x2", "y2", "z2")), ("interval95", ("x1", "y1", "z1", "x2", "y2", "z2")),
@@ -336,7 +336,7 @@ def test_table2b_gives_the_proper_scores_and_says_no_spread():
     spec = _with_proper_scores(_spec())
     manifest = {**MANIFEST, "methods": ["hold", "kf_cv", "kf-wide", "markov"]}
     cells = summarize_run(rows_of(spec), manifest, manifest["methods"])
-    t = table2b(cells, manifest, manifest["methods"])
+    t = table2b(RunCells(cells, manifest, manifest["methods"]))
     md = t["md"]
     assert "## Table IIb: probabilistic scores at 1 s (d)" in md
     assert "| method | CRPS (mm) | IS95 (mm) | ES (mm) | 3-D coverage95 (%) |" in md
@@ -355,9 +355,9 @@ def test_table2b_gives_the_proper_scores_and_says_no_spread():
     assert tex_problems(t["tex"]) == [] and "\\caption{Probabilistic scores at 1 s (d)." in t["tex"]
     # a run made before these metrics existed has no Table IIb, and its other tables are as before
     plain = summarize_run(rows_of(_spec()), MANIFEST, MANIFEST["methods"])
-    assert table2b(plain, MANIFEST, MANIFEST["methods"]) is None
-    assert table2(plain, MANIFEST, MANIFEST["methods"])["md"] == table2(
-        [c for c in cells if c["method"] != "kf-wide"], MANIFEST, MANIFEST["methods"])["md"]
+    assert table2b(RunCells(plain, MANIFEST, MANIFEST["methods"])) is None
+    assert table2(RunCells(plain, MANIFEST, MANIFEST["methods"]))["md"] == table2(
+        RunCells([c for c in cells if c["method"] != "kf-wide"], MANIFEST, MANIFEST["methods"]))["md"]
 
 
 def test_derived_rows_average_coordinates_and_arms_per_fold():
@@ -385,7 +385,8 @@ def test_summary_has_both_headlines_counts_right_and_a_glossary(tmp_path):
                 "method_info": {"persist-oracle": {"oracle": True}, "kf_cv": {"seeds": [0]}}}
     methods = manifest["methods"]
     cells = summarize_run(rows_of(one), manifest, methods)
-    t2, t2b, t3 = table2(cells, manifest, methods), table2b(cells, manifest, methods), table3(cells, manifest, methods)
+    run = RunCells(cells, manifest, methods)
+    t2, t2b, t3 = table2(run), table2b(run), table3(run)
     (tmp_path / "tables").mkdir()
     text = summary_markdown(manifest, t2, t3, [], tmp_path, t2b=t2b, cells=cells)
     assert "1 of 1 job done" in text and "1 trial of 1 user, 1 row at 10 Hz" in text
@@ -417,9 +418,9 @@ def test_quoted_numbers_keep_the_papers_precision():
 
     cells = summarize_run(rows_of(_spec()), MANIFEST, MANIFEST["methods"])
     quoted = paper.quoted_rows()
-    t3 = table3(cells, MANIFEST, MANIFEST["methods"], quoted)
+    t3 = table3(RunCells(cells, MANIFEST, MANIFEST["methods"]), quoted)
     assert "| daVinciNet (paper, Q+Fusion-KVE) | – | 84.3 | – | – | – |" in t3["md"]
-    t2 = table2(cells, MANIFEST, MANIFEST["methods"], quoted)
+    t2 = table2(RunCells(cells, MANIFEST, MANIFEST["methods"]), quoted)
     assert "| daVinciNet (paper, H_kin) | RMSE (mm) | 2.81 | 2.42 | 3.28 | 4.16 | 3.80 |" in t2["md"]
 
 
@@ -437,7 +438,7 @@ def test_table2_gives_mape_as_a_share_of_the_range_and_the_papers_only_beside_it
 
     methods = MANIFEST["methods"]
     cells = summarize_run(rows_of(_with_mape_range(_spec())), MANIFEST, methods)
-    t2 = table2(cells, MANIFEST, methods)
+    t2 = table2(RunCells(cells, MANIFEST, methods))
     lines = t2["md"].splitlines()
     i = lines.index(next(line for line in lines if line.startswith("| hold | RMSE (mm) |")))
     # ranked lower-is-better: kf_cv bold, hold worse for every user
@@ -454,7 +455,7 @@ def test_table2_gives_mape_as_a_share_of_the_range_and_the_papers_only_beside_it
     assert {r["metric"] for r in recs} == {"rmse", "mae", "mape_range"}
     assert {r["better"] for r in recs if r["metric"] == "mape_range"} == {"lower"}
     # quoting the paper: its rows and ours beside them in its definition, |e / y|
-    q = table2(cells, MANIFEST, methods, paper.quoted_rows())
+    q = table2(RunCells(cells, MANIFEST, methods), paper.quoted_rows())
     md = q["md"].splitlines()
     assert md[i + 2].startswith("|  | MAPE (% of range) | 14.50▼")
     assert md[i + 3].startswith("|  | MAPE (\\|e/y\\|, paper) | 6.50▼")
@@ -463,11 +464,11 @@ def test_table2_gives_mape_as_a_share_of_the_range_and_the_papers_only_beside_it
     assert "MAPE (\\textbar{}e/y\\textbar{}, paper) & " in q["tex"] and tex_structure(q["tex"]) == []
     assert {r["metric"] for r in csv.DictReader(io.StringIO(q["csv"])) if r["source"] != "computed"} == \
         {"rmse", "mae", "mape"}
-    comparison = paper_comparison(cells, MANIFEST, methods, paper.quoted_rows())  # on mape, as the paper's rows
+    comparison = paper_comparison(RunCells(cells, MANIFEST, methods), paper.quoted_rows())  # on mape, as the paper's
     assert "|  | MAPE (\\|e/y\\|, paper) | 5.50 | 5.50 |" in comparison and "% of range) |" not in comparison
     assert "MAPE is the paper's definition, the mean of |error / true value|" in comparison
     # a run without mape_range rows (written before it): as before
-    old = table2(summarize_run(rows_of(_spec()), MANIFEST, methods), MANIFEST, methods, paper.quoted_rows())
+    old = table2(RunCells(summarize_run(rows_of(_spec()), MANIFEST, methods), MANIFEST, methods), paper.quoted_rows())
     assert "|  | MAPE (%) | 6.50▼" in old["md"] and "|  | MAPE (%) | 6.80 | 6.09 |" in old["md"]
     assert "of range" not in old["md"] + old["tex"] and "e/y" not in old["md"] + old["tex"]
     new_entry, old_entry = (next(x for x in glossary("Trajectory MAE", {m}) if "MAPE (Table II)" in x)
@@ -503,7 +504,7 @@ def tex_structure(tex: str) -> list[str]:
 
 def test_the_structure_check_catches_what_it_should():
     cells = summarize_run(rows_of(_spec()), MANIFEST, MANIFEST["methods"])
-    tex = table2(cells, MANIFEST, MANIFEST["methods"])["tex"]
+    tex = table2(RunCells(cells, MANIFEST, MANIFEST["methods"]))["tex"]
     assert tex_structure(tex) == []
     assert tex_structure(tex.replace("\\caption{Trajectory", "\\caption{trajectory")) == ["caption starts with 't'"]
     assert tex_structure(tex.replace("booktabs,amssymb", "booktabs")) == ["marks without amssymb in the header"]

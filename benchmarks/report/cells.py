@@ -2,13 +2,16 @@
 
 A *cell* is one (method, task, horizon step, variable, metric) of the run, summarised
 over its folds by :func:`benchmarks.report.stats.summarize`; :func:`summarize_run` adds
-the derived means, each cell's oracle flag, its per-fold values and its mark.
+the derived means, each cell's oracle flag, its per-fold values and its mark. The
+cells travel with the manifest and the methods that reading them needs, as one
+:class:`RunCells` (:func:`load_cells`), which every table and figure takes.
 """
 
 from __future__ import annotations
 
 import json
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 from dvbase.forecast import TRAJECTORY
@@ -19,6 +22,35 @@ from .stats import AXIS_MEAN, derived_rows, fold_values, mark_cells, summarize
 
 class ReportError(ValueError):
     """A folder that holds no run results."""
+
+
+@dataclass
+class RunCells:
+    """A run's per-cell summaries with its manifest and its methods in table order.
+
+    What :func:`load_cells` returns and each table and figure takes. It unpacks as
+    the triple ``cells, manifest, methods = run``.
+
+    Attributes
+    ----------
+    cells : list of dict
+        :func:`summarize_run` of the run's ``metrics.csv``: one dict per (method,
+        task, horizon step, variable, metric) with the keys of
+        :func:`benchmarks.report.stats.summarize`, plus ``oracle``, ``folds``
+        (``{fold: value}``, the mean over seeds) and ``mark``. A table sets the
+        marks again in place (:func:`benchmarks.report.stats.mark_cells`).
+    manifest : dict
+        The run's ``manifest.json``.
+    methods : list of str
+        The run's methods in table order (:func:`method_order`).
+    """
+
+    cells: list
+    manifest: dict
+    methods: list
+
+    def __iter__(self):
+        return iter((self.cells, self.manifest, self.methods))
 
 
 # --------------------------------------------------------------------------- input
@@ -112,7 +144,7 @@ def trajectory_cells_at(cells: list[dict], seconds: float) -> tuple[int | None, 
                   if c["task"] == TRAJECTORY and c["horizon_step"] == step}
 
 
-def load_cells(out, seed: int | None = None) -> tuple[list[dict], dict, list[str]]:
+def load_cells(out, seed: int | None = None) -> RunCells:
     """The per-cell summaries of a results folder, its manifest and its methods in table order.
 
     Parameters
@@ -124,12 +156,10 @@ def load_cells(out, seed: int | None = None) -> tuple[list[dict], dict, list[str
 
     Returns
     -------
-    cells : list of dict
-        :func:`summarize_run` of its ``metrics.csv``: oracles flagged, per-fold
-        values, marks.
-    manifest : dict
-    methods : list of str
-        :func:`method_order`.
+    RunCells
+        Its ``cells`` (:func:`summarize_run` of its ``metrics.csv``: oracles
+        flagged, per-fold values, marks), ``manifest`` and ``methods``
+        (:func:`method_order`).
 
     Raises
     ------
@@ -139,7 +169,7 @@ def load_cells(out, seed: int | None = None) -> tuple[list[dict], dict, list[str
     rows, manifest = load_run(out)
     seed = int(manifest.get("seed", 0) if seed is None else seed)
     methods = method_order(manifest, rows)
-    return summarize_run(rows, manifest, methods, seed), manifest, methods
+    return RunCells(summarize_run(rows, manifest, methods, seed), manifest, methods)
 
 
 def summarize_run(rows: list[dict], manifest: dict, methods: list[str], seed: int = 0) -> list[dict]:

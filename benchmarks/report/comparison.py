@@ -14,7 +14,7 @@ from dvbase.forecast import STATE
 
 from . import paper
 from ..results import is_oracle
-from .cells import closest_step
+from .cells import RunCells, closest_step
 from .formatting import _count, _label, _md_text, _number, _some, _var_md
 from .quoted import axis_mean, quoted_number, quoted_values
 from .stats import AXIS_MEAN
@@ -88,7 +88,8 @@ def _trajectory_lines(t2: dict, here: list[tuple[str, str]], hold: dict | None) 
     return lines + [""]
 
 
-def _state_lines(cells: list[dict], manifest: dict, methods: list[str], quoted: list[dict]) -> list[str]:
+def _state_lines(run: RunCells, quoted: list[dict]) -> list[str]:
+    cells, manifest, methods = run
     state = [c for c in cells if c["task"] == STATE and c["metric"] == "accuracy"]
     if not state:
         return []
@@ -152,7 +153,7 @@ def _d_lines(t2: dict, best_kf: str | None) -> list[str]:
     return head + lines + [""] if lines else []
 
 
-def paper_comparison(cells: list[dict], manifest: dict, methods: list[str], quoted: list[dict]) -> str | None:
+def paper_comparison(run: RunCells, quoted: list[dict]) -> str | None:
     """Every cell of the paper's Tables II and III beside this run's rows, as Markdown.
 
     The trajectory block gives RMSE, MAE and MAPE per coordinate and ``d`` at 1 s,
@@ -170,12 +171,9 @@ def paper_comparison(cells: list[dict], manifest: dict, methods: list[str], quot
 
     Parameters
     ----------
-    cells : list of dict
-        Per-cell summaries of :func:`benchmarks.report.stats.summarize`.
-    manifest : dict
-        The run's ``manifest.json``.
-    methods : list of str
-        Methods in table order (:func:`method_order`).
+    run : RunCells
+        The run's cells (per-cell summaries, the rows of ``per_horizon.csv``), manifest
+        and methods in table order (:func:`benchmarks.report.cells.load_cells`).
     quoted : list of dict
         The paper's rows (:func:`benchmarks.report.paper.quoted_for`).
 
@@ -184,7 +182,8 @@ def paper_comparison(cells: list[dict], manifest: dict, methods: list[str], quot
     str or None
         None when no quoted trajectory row is at the run's 1 s step.
     """
-    t2 = table2(cells, manifest, methods, quoted)
+    cells, manifest, methods = run
+    t2 = table2(run, quoted)
     if t2 is None or not t2["quoted"]:
         return None
     here = comparison_methods(t2["cells"], manifest, methods)
@@ -200,7 +199,7 @@ def paper_comparison(cells: list[dict], manifest: dict, methods: list[str], quot
         lines += ["**The same cells over this run's `hold`** (× hold; a quoted row's: cross-copy):", ""]
         lines += _trajectory_lines(t2, here, hold)
     lines += [_counterpart_line(t2), ""]
-    lines += _state_lines(cells, manifest, methods, quoted)
+    lines += _state_lines(run, quoted)
     lines += _d_lines(t2, best_kf)
     return "\n".join(lines)
 

@@ -186,8 +186,9 @@ def headline_records(per_task: dict) -> list[dict]:
 
     Parameters
     ----------
-    per_task : dict of str to tuple
-        ``{task: (cells, manifest, methods)}`` of :func:`benchmarks.report.cells.load_cells`.
+    per_task : dict of str to RunCells
+        ``{task: RunCells}`` of :func:`benchmarks.report.cells.load_cells` (it unpacks as
+        ``cells, manifest, methods``).
 
     Returns
     -------
@@ -392,8 +393,8 @@ def fig_tasks_ratio(per_task: dict):
 
     Parameters
     ----------
-    per_task : dict of str to tuple
-        ``{task: (cells, manifest, methods)}``.
+    per_task : dict of str to RunCells
+        ``{task: RunCells}`` (:func:`load_tasks`).
     """
     from matplotlib.figure import Figure
 
@@ -425,7 +426,7 @@ def fig_tasks_ratio(per_task: dict):
 
 
 def load_tasks(out, seed: int | None = None) -> dict:
-    """``{task: (cells, manifest, methods)}`` of each task folder of ``out``.
+    """``{task: RunCells}`` (:func:`benchmarks.report.cells.load_cells`) of each task folder of ``out``.
 
     Parameters
     ----------

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 
 from ..results import is_oracle
-from .cells import closest_step, trajectory_cells_at, trajectory_columns
+from .cells import RunCells, closest_step, trajectory_cells_at, trajectory_columns
 from .formatting import _caption, _columns, _csv, _label, _md_text, _tex_note, _var_md, _var_tex, md_cell, \
     tex_cell, tex_escape, tex_header
 from .notes import _hold_note, _legend, hold_limited, marks_note
@@ -71,7 +71,7 @@ def table2_rows(has_range: bool, quoting: bool) -> tuple[tuple, tuple]:
     return computed, paper_rows
 
 
-def table2(cells: list[dict], manifest: dict, methods: list[str], quoted: list[dict] = ()) -> dict | None:
+def table2(run: RunCells, quoted: list[dict] = ()) -> dict | None:
     """Table II in Markdown, LaTeX and CSV (None when no method forecasts trajectories).
 
     The rows of each method are :func:`table2_rows`' (RMSE, MAE, MAPE); in a run with
@@ -79,13 +79,9 @@ def table2(cells: list[dict], manifest: dict, methods: list[str], quoted: list[d
 
     Parameters
     ----------
-    cells : list of dict
-        Per-cell summaries of :func:`benchmarks.report.stats.summarize` (the rows of
-        ``per_horizon.csv``).
-    manifest : dict
-        The run's ``manifest.json``.
-    methods : list of str
-        Methods in table order (:func:`method_order`).
+    run : RunCells
+        The run's cells (per-cell summaries, the rows of ``per_horizon.csv``), manifest
+        and methods in table order (:func:`benchmarks.report.cells.load_cells`).
     quoted : list of dict, optional
         The paper's rows (:func:`benchmarks.report.paper.quoted_for`): those at the
         table's horizon go under a rule, as printed.
@@ -99,6 +95,7 @@ def table2(cells: list[dict], manifest: dict, methods: list[str], quoted: list[d
         notes under the table: a method tuned to hold, :func:`hold_limited`),
         ``rows`` and ``paper_rows`` (:func:`table2_rows`).
     """
+    cells, manifest, methods = run
     step, at = trajectory_cells_at(cells, 1.0)
     if step is None:
         return None
@@ -179,7 +176,7 @@ TABLE2B_LEGEND = (
 """Under Table IIb: what each column is."""
 
 
-def table2b(cells: list[dict], manifest: dict, methods: list[str]) -> dict | None:
+def table2b(run: RunCells) -> dict | None:
     """Table IIb: the proper scores of the methods with a spread, at Table II's horizon.
 
     Columns (:data:`TABLE2B_COLUMNS`): CRPS and the interval score IS95 (means
@@ -192,12 +189,9 @@ def table2b(cells: list[dict], manifest: dict, methods: list[str]) -> dict | Non
 
     Parameters
     ----------
-    cells : list of dict
-        Per-cell summaries (the rows of ``per_horizon.csv``, :func:`load_cells`).
-    manifest : dict
-        The run's ``manifest.json``.
-    methods : list of str
-        Methods in table order (:func:`method_order`).
+    run : RunCells
+        The run's cells (per-cell summaries, the rows of ``per_horizon.csv``), manifest
+        and methods in table order (:func:`benchmarks.report.cells.load_cells`).
 
     Returns
     -------
@@ -207,6 +201,7 @@ def table2b(cells: list[dict], manifest: dict, methods: list[str]) -> dict | Non
         one), ``seconds``, ``columns`` and ``cells``; None when no column has a
         value.
     """
+    cells, manifest, methods = run
     step, at = trajectory_cells_at(cells, 1.0)
     if step is None:
         return None
@@ -251,18 +246,14 @@ def table2b(cells: list[dict], manifest: dict, methods: list[str]) -> dict | Non
             "cells": at}
 
 
-def table3(cells: list[dict], manifest: dict, methods: list[str], quoted: list[dict] = ()) -> dict | None:
+def table3(run: RunCells, quoted: list[dict] = ()) -> dict | None:
     """Table III (state prediction) and the recognition block, in Markdown, LaTeX and CSV.
 
     Parameters
     ----------
-    cells : list of dict
-        Per-cell summaries of :func:`benchmarks.report.stats.summarize` (the rows of
-        ``per_horizon.csv``).
-    manifest : dict
-        The run's ``manifest.json``.
-    methods : list of str
-        Methods in table order (:func:`method_order`).
+    run : RunCells
+        The run's cells (per-cell summaries, the rows of ``per_horizon.csv``), manifest
+        and methods in table order (:func:`benchmarks.report.cells.load_cells`).
     quoted : list of dict, optional
         The paper's rows (:func:`benchmarks.report.paper.quoted_for`): its state
         accuracies go under a rule in the 1 s accuracy column, as printed.
@@ -274,6 +265,7 @@ def table3(cells: list[dict], manifest: dict, methods: list[str], quoted: list[d
     :func:`dvbase.metrics.sequence_scores`: Edit, F1@10, F1@25, F1@50 (higher is
     better).
     """
+    cells, manifest, methods = run
     state = [c for c in cells if c["task"] == STATE]
     est = [c for c in cells if c["task"] == ESTIMATE]
     if not state and not est:

@@ -94,7 +94,8 @@ def write_report(out, seed: int | None = None, quoted: bool = True, figure_metho
         The folder holds no run.
     """
     out = Path(out)
-    cells, manifest, methods = load_cells(out, seed)
+    run = load_cells(out, seed)
+    cells, manifest, methods = run
     from_paper = paper.quoted_for(manifest) if quoted else []
     tables = out / "tables"
     written = []
@@ -104,9 +105,9 @@ def write_report(out, seed: int | None = None, quoted: bool = True, figure_metho
         written.append(tables / name)
 
     put("per_horizon.csv", _csv(cells, _columns(manifest)))
-    t2 = table2(cells, manifest, methods, from_paper)
-    t2b = table2b(cells, manifest, methods)
-    t3 = table3(cells, manifest, methods, from_paper)
+    t2 = table2(run, from_paper)
+    t2b = table2b(run)
+    t3 = table3(run, from_paper)
     for name, t in (("table2", t2), ("table2b", t2b), ("table3", t3)):
         if t:
             for ext in ("md", "tex", "csv"):
@@ -114,12 +115,12 @@ def write_report(out, seed: int | None = None, quoted: bool = True, figure_metho
         elif name == "table2b":  # an earlier report's, of metrics this run does not hold
             for ext in ("md", "tex", "csv"):
                 (tables / f"{name}.{ext}").unlink(missing_ok=True)
-    comparison = paper_comparison(cells, manifest, methods, from_paper)
+    comparison = paper_comparison(run, from_paper)
     if comparison:
         put("paper_comparison.md", f"# The daVinciNet paper beside this run\n\n{comparison}\n{PAPER_COMPARISON_CAVEATS}\n")
     else:
         (tables / "paper_comparison.md").unlink(missing_ok=True)
-    figures = write_figures(out, cells, manifest, methods, quoted=from_paper, figure_methods=figure_methods)
+    figures = write_figures(out, run, quoted=from_paper, figure_methods=figure_methods)
     written += figures
     summary = summary_markdown(manifest, t2, t3, figures, out, t2b=t2b, cells=cells)
     atomic_write_text(out / "summary.md", summary.rstrip("\n") + "\n" + _submission_section(out, manifest, leakage))

@@ -44,10 +44,14 @@ only in :func:`write_figures`, so that the selection is read without matplotlib.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 
 from .selection import figure_selection
+
+if TYPE_CHECKING:
+    from ..cells import RunCells
 
 __all__ = ["write_figures"]
 
@@ -56,7 +60,7 @@ _SELECTED_STEMS = ("fig4_mae_vs_horizon", "fig5_accuracy_vs_horizon", "fig_per_u
 """The figures whose methods ``--figure-methods`` chooses (an earlier report's copy goes when one draws none)."""
 
 
-def write_figures(out, cells: list[dict], manifest: dict, methods: list[str], quoted=(),
+def write_figures(out, run: RunCells, quoted=(),
                   figure_methods=None) -> list[Path]:
     """Write every figure the run has data for; returns the paths (PNG and PDF).
 
@@ -64,13 +68,9 @@ def write_figures(out, cells: list[dict], manifest: dict, methods: list[str], qu
     ----------
     out : str or Path
         The results folder (figures go to ``out/figures``).
-    cells : list of dict
-        Per-cell summaries of :func:`benchmarks.report.cells.summarize_run` (the rows of
-        ``per_horizon.csv``, with their per-fold values for ``fig_per_user``).
-    manifest : dict
-        The run's ``manifest.json``.
-    methods : list of str
-        Methods in table order (:func:`benchmarks.report.cells.method_order`).
+    run : RunCells
+        The run's cells (per-cell summaries, the rows of ``per_horizon.csv``), manifest
+        and methods in table order (:func:`benchmarks.report.cells.load_cells`).
     quoted : list of dict, optional
         The paper's rows, for :func:`benchmarks.report.figures.horizon.fig_mae`.
     figure_methods : list of str, optional
@@ -79,6 +79,7 @@ def write_figures(out, cells: list[dict], manifest: dict, methods: list[str], qu
         :func:`benchmarks.report.figures.selection.default_selection` (fig6 and the
         sample paths: every method).
     """
+    cells, manifest, methods = run
     # the drawing modules import matplotlib: only here, not with the package
     from . import calibration as calib
     from .horizon import fig_accuracy, fig_mae, fig_per_user
@@ -89,20 +90,20 @@ def write_figures(out, cells: list[dict], manifest: dict, methods: list[str], qu
 
     out = Path(out)
     given = figure_methods is not None
-    sel = figure_selection(cells, manifest, methods, figure_methods) if given else {}
+    sel = figure_selection(run, figure_methods) if given else {}
     drawn = list(figure_methods) if given else methods
     fold, samples = load_samples(out, manifest, methods)
     # shown=None: the figure's default selection, which its title says
-    made = [("fig4_mae_vs_horizon", fig_mae(cells, manifest, methods, quoted, shown=sel.get(TRAJECTORY))),
+    made = [("fig4_mae_vs_horizon", fig_mae(run, quoted, shown=sel.get(TRAJECTORY))),
             ("fig5_accuracy_vs_horizon",
-             fig_accuracy(cells, manifest, methods, shown=sel[STATE] + sel[ESTIMATE] if given else None)),
-            ("fig_per_user", fig_per_user(cells, manifest, methods, shown=drawn if given else None)),
+             fig_accuracy(run, shown=sel[STATE] + sel[ESTIMATE] if given else None)),
+            ("fig_per_user", fig_per_user(run, shown=drawn if given else None)),
             ("fig_training_curves", fig_training(manifest, methods))]
     if samples:
         made += [("fig6_state_strip", fig_state_strip(samples, fold, manifest, drawn)),
                  ("fig_trajectory_sample", fig_trajectory(samples, fold, manifest, drawn))]
-    made += [("fig_coverage_levels", calib.fig_coverage_levels(cells, manifest, methods)),
-             ("fig_coverage_horizon", calib.fig_coverage_horizon(cells, manifest, methods)),
+    made += [("fig_coverage_levels", calib.fig_coverage_levels(run)),
+             ("fig_coverage_horizon", calib.fig_coverage_horizon(run)),
              ("fig_state_reliability", calib.fig_state_reliability(calib.reliability_counts(out, manifest, methods),
                                                                    manifest, methods))]
     if samples:

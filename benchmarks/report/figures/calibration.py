@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -28,6 +29,9 @@ from dvbase.metrics import ReliabilityBins
 
 from .plotting import colours, legend_below
 from .trajectory import fig_trajectory
+
+if TYPE_CHECKING:
+    from ..cells import RunCells
 from ...results import is_oracle, sample_path
 
 LEVELS = (50, 80, 90, 95, 99)
@@ -57,22 +61,21 @@ def _at(values: dict, seconds: float):
     return values[s] if abs(s - seconds) <= 0.05 else None
 
 
-def fig_coverage_levels(cells, manifest, methods) -> Figure | None:
+def fig_coverage_levels(run: RunCells) -> Figure | None:
     """Empirical against nominal coverage of the arms' 3-D regions at 0.5, 1 and 2 s.
 
     Parameters
     ----------
-    cells : list of dict
-        Per-cell summaries (the rows of ``per_horizon.csv``).
-    manifest : dict
-    methods : list of str
-        Methods in table order.
+    run : RunCells
+        The run's cells (per-cell summaries, the rows of ``per_horizon.csv``), manifest
+        and methods in table order (:func:`benchmarks.report.cells.load_cells`).
 
     Returns
     -------
     Figure or None
         None when no method has coverage rows at several levels.
     """
+    cells, manifest, methods = run
     by_level = {lv: _coverage(cells, lv) for lv in LEVELS}
     shown = [m for m in methods if sum(m in by_level[lv] for lv in LEVELS) >= 2]
     if not shown:
@@ -103,20 +106,21 @@ def fig_coverage_levels(cells, manifest, methods) -> Figure | None:
     return fig
 
 
-def fig_coverage_horizon(cells, manifest, methods, level: int = 95) -> Figure | None:
+def fig_coverage_horizon(run: RunCells, level: int = 95) -> Figure | None:
     """Coverage of the arms' 95 % 3-D regions against the horizon, one panel per arm.
 
     Parameters
     ----------
-    cells : list of dict
-    manifest : dict
-    methods : list of str
+    run : RunCells
+        The run's cells (per-cell summaries, the rows of ``per_horizon.csv``), manifest
+        and methods in table order (:func:`benchmarks.report.cells.load_cells`).
     level : int, default 95
 
     Returns
     -------
     Figure or None
     """
+    cells, manifest, methods = run
     cov = _coverage(cells, level)
     shown = [m for m in methods if m in cov]
     if not shown:

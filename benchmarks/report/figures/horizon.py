@@ -17,6 +17,7 @@ The methods each draws are :mod:`benchmarks.report.figures.selection`'s, the num
 from __future__ import annotations
 
 import re
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -29,6 +30,9 @@ from ..stats import AXIS_MEAN
 from .plotting import legend_below
 from .selection import SELECT_S, family_styles, figure_selection, legend_label, tasks_of
 from .values import curves, per_user_panels, quoted_mae
+
+if TYPE_CHECKING:
+    from ..cells import RunCells
 
 
 def _markevery(seconds, every: float = 0.5):
@@ -87,7 +91,7 @@ def _selection_note(names_given: bool, shown, also) -> str:
     return f"methods: the best of each family at {SELECT_S:g} s" + (f", plus {', '.join(extra)}" if extra else "")
 
 
-def fig_mae(cells, manifest, methods, quoted=(), shown=None) -> Figure | None:
+def fig_mae(run: RunCells, quoted=(), shown=None) -> Figure | None:
     """MAE vs horizon: first the mean over x1..z2, then rows = arms, columns = x, y, z, d.
 
     One y-scale per row of panels; a line style, colour and marker per family
@@ -95,13 +99,9 @@ def fig_mae(cells, manifest, methods, quoted=(), shown=None) -> Figure | None:
 
     Parameters
     ----------
-    cells : list of dict
-        Per-cell summaries of :func:`benchmarks.report.stats.summarize` (the rows of
-        ``per_horizon.csv``).
-    manifest : dict
-        The run's ``manifest.json``.
-    methods : list of str
-        Methods in table order (:func:`method_order`).
+    run : RunCells
+        The run's cells (per-cell summaries, the rows of ``per_horizon.csv``), manifest
+        and methods in table order (:func:`benchmarks.report.cells.load_cells`).
     quoted : list of dict, optional
         The paper's rows (:func:`benchmarks.report.paper.quoted_for`): their MAE at 1 s
         as hollow black markers labelled "paper (quoted)", one shape per row
@@ -109,6 +109,7 @@ def fig_mae(cells, manifest, methods, quoted=(), shown=None) -> Figure | None:
     shown : list of str, optional
         The methods to draw (default: :func:`figure_selection`'s trajectory ones).
     """
+    cells, manifest, methods = run
     found = {c["variable"] for c in cells if c["task"] == TRAJECTORY and c["metric"] == "mae"}
     arms = sorted({int(m.group(1)) for v in found if (m := re.fullmatch(r"[xyzd](\d+)", v))})
     grid = [[f"{a}{k}" for a in "xyzd" if f"{a}{k}" in found] for k in arms]
@@ -119,7 +120,7 @@ def fig_mae(cells, manifest, methods, quoted=(), shown=None) -> Figure | None:
         return None
     given = shown is not None
     if shown is None:
-        shown = figure_selection(cells, manifest, methods)[TRAJECTORY]
+        shown = figure_selection(run)[TRAJECTORY]
     has = tasks_of(cells)[TRAJECTORY]
     shown = [m for m in shown if m in has]
     if not shown:
@@ -179,27 +180,24 @@ def fig_mae(cells, manifest, methods, quoted=(), shown=None) -> Figure | None:
     return fig
 
 
-def fig_accuracy(cells, manifest, methods, shown=None) -> Figure | None:
+def fig_accuracy(run: RunCells, shown=None) -> Figure | None:
     """State accuracy and macro-F1 vs horizon; estimators at 0 s.
 
     A colour and marker per family (:func:`family_styles`), oracles dashed.
 
     Parameters
     ----------
-    cells : list of dict
-        Per-cell summaries of :func:`benchmarks.report.stats.summarize` (the rows of
-        ``per_horizon.csv``).
-    manifest : dict
-        The run's ``manifest.json``.
-    methods : list of str
-        Methods in table order (:func:`method_order`).
+    run : RunCells
+        The run's cells (per-cell summaries, the rows of ``per_horizon.csv``), manifest
+        and methods in table order (:func:`benchmarks.report.cells.load_cells`).
     shown : list of str, optional
         The methods to draw (default: :func:`figure_selection`'s state and
         estimate ones).
     """
+    cells, manifest, methods = run
     given = shown is not None
     if shown is None:
-        sel = figure_selection(cells, manifest, methods)
+        sel = figure_selection(run)
         shown = sel[STATE] + sel[ESTIMATE]
     shown = list(dict.fromkeys(shown))  # a forecaster that also recognises (rnn-filter) is selected twice
     has = tasks_of(cells)
@@ -234,7 +232,7 @@ def fig_accuracy(cells, manifest, methods, shown=None) -> Figure | None:
     return fig
 
 
-def fig_per_user(cells, manifest, methods, shown=None) -> Figure | None:
+def fig_per_user(run: RunCells, shown=None) -> Figure | None:
     """Each held-out user's MAE (mean over x1..z2) and state accuracy at 1 s, per method.
 
     One x position per LOUO fold (held-out user), a dot per user and method and a
@@ -245,11 +243,9 @@ def fig_per_user(cells, manifest, methods, shown=None) -> Figure | None:
 
     Parameters
     ----------
-    cells : list of dict
-        Per-cell summaries with their ``folds``.
-    manifest : dict
-    methods : list of str
-        Methods in table order.
+    run : RunCells
+        The run's cells (per-cell summaries, the rows of ``per_horizon.csv``), manifest
+        and methods in table order (:func:`benchmarks.report.cells.load_cells`).
     shown : list of str, optional
         The methods to draw, each in the panels of its tasks (default: fig4's in
         the MAE panel, fig5's in the accuracy one, :func:`figure_selection`).
@@ -259,7 +255,8 @@ def fig_per_user(cells, manifest, methods, shown=None) -> Figure | None:
     Figure or None
         None when no cell has per-fold values.
     """
-    panels = per_user_panels(cells, manifest, methods, shown)
+    cells, manifest, methods = run
+    panels = per_user_panels(run, shown)
     if not panels:
         return None
     seen = {f for _, vals, *_ in panels for v in vals.values() for f in v}

@@ -14,6 +14,7 @@ has one colour, marker and (fig4) line style in every figure (:func:`family_styl
 from __future__ import annotations
 
 import re
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -21,6 +22,9 @@ from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 
 from ...results import is_oracle
 from ..stats import AXIS_MEAN, variable_mean
+
+if TYPE_CHECKING:
+    from ..cells import RunCells
 
 
 FAMILIES = {
@@ -196,7 +200,7 @@ def tasks_of(cells) -> dict:
     return out
 
 
-def default_selection(cells, manifest: dict, methods) -> dict:
+def default_selection(run: RunCells) -> dict:
     """``{task: [method, ...]}``: the methods fig4 (trajectory) and fig5 (state, estimate) draw by default.
 
     Trajectory: the best method of each family (:func:`method_family`) by its mean
@@ -208,11 +212,11 @@ def default_selection(cells, manifest: dict, methods) -> dict:
 
     Parameters
     ----------
-    cells : list of dict
-    manifest : dict
-    methods : list of str
-        Methods in table order.
+    run : RunCells
+        The run's cells (per-cell summaries, the rows of ``per_horizon.csv``), manifest
+        and methods in table order (:func:`benchmarks.report.cells.load_cells`).
     """
+    cells, manifest, methods = run
     has = tasks_of(cells)
     mae = {m: c["mean"] for m, c in headline_mae(cells).items()}
     traj = _best_per_family(mae, manifest, methods, lower=True) | ({"hold"} & has[TRAJECTORY])
@@ -231,20 +235,20 @@ def default_selection(cells, manifest: dict, methods) -> dict:
             ESTIMATE: [m for m in methods if m in est]}
 
 
-def figure_selection(cells, manifest: dict, methods, names=None) -> dict:
+def figure_selection(run: RunCells, names=None) -> dict:
     """``{task: [method, ...]}`` drawn by fig4, fig5 and ``fig_per_user``.
 
     Parameters
     ----------
-    cells : list of dict
-    manifest : dict
-    methods : list of str
-        Methods in table order.
+    run : RunCells
+        The run's cells (per-cell summaries, the rows of ``per_horizon.csv``), manifest
+        and methods in table order (:func:`benchmarks.report.cells.load_cells`).
     names : list of str, optional
         The methods to draw (``--figure-methods``), in legend order; each figure
         draws those of them it has data for. None: :func:`default_selection`.
     """
+    cells, manifest, methods = run
     if names is None:
-        return default_selection(cells, manifest, methods)
+        return default_selection(run)
     has = tasks_of(cells)
     return {task: [m for m in dict.fromkeys(names) if m in has[task]] for task in (TRAJECTORY, STATE, ESTIMATE)}

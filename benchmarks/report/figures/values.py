@@ -7,12 +7,17 @@ the drawing is :mod:`benchmarks.report.figures.horizon`'s.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from dvbase.forecast import STATE, TRAJECTORY
 
 from ..stats import AXIS_MEAN, COORDINATE
 from .selection import at_seconds, figure_selection, headline_mae, tasks_of
+
+if TYPE_CHECKING:
+    from ..cells import RunCells
 
 
 def curves(cells, task: str, metric: str, variable: str) -> dict:
@@ -55,16 +60,14 @@ def quoted_mae(quoted) -> dict:
     return by_method
 
 
-def per_user_panels(cells, manifest: dict, methods, shown=None) -> list[tuple]:
+def per_user_panels(run: RunCells, shown=None) -> list[tuple]:
     """The panels of ``fig_per_user``: each shown method's per-fold MAE (mean over x1..z2) and state accuracy at 1 s.
 
     Parameters
     ----------
-    cells : list of dict
-        Per-cell summaries with their ``folds``.
-    manifest : dict
-    methods : list of str
-        Methods in table order.
+    run : RunCells
+        The run's cells (per-cell summaries, the rows of ``per_horizon.csv``), manifest
+        and methods in table order (:func:`benchmarks.report.cells.load_cells`).
     shown : list of str, optional
         The methods to draw, each in the panels of its tasks (default: fig4's in
         the MAE panel, fig5's in the accuracy one, :func:`benchmarks.report.figures.selection.figure_selection`).
@@ -78,7 +81,8 @@ def per_user_panels(cells, manifest: dict, methods, shown=None) -> list[tuple]:
         state one (``"state"``, accuracy × 100); a panel only where a shown method
         has per-fold values.
     """
-    sel = figure_selection(cells, manifest, methods) if shown is None else {TRAJECTORY: shown, STATE: shown}
+    cells, manifest, methods = run
+    sel = figure_selection(run) if shown is None else {TRAJECTORY: shown, STATE: shown}
     has = tasks_of(cells)
     panels = []
     mae = headline_mae(cells)
