@@ -10,11 +10,11 @@ in the tables; :mod:`~benchmarks.report.tables` makes Tables II, IIb and III;
 :mod:`~benchmarks.report.comparison` the paper beside the run;
 :mod:`~benchmarks.report.summary` and :mod:`~benchmarks.report.glossary` make
 ``summary.md``; :mod:`~benchmarks.report.figures` the figures;
-:mod:`~benchmarks.report.write` writes them all (:func:`write_report`), and
+:mod:`~benchmarks.report.write` writes them all (:func:`~benchmarks.report.write.write_report`), and
 :mod:`~benchmarks.report.crosstask` the report of a run of several tasks.
 """
 
-from .cells import ReportError, load_cells, load_run, method_order
+from .cells import ReportError, RunCells, load_cells, load_run, method_order
 from .write import write_report
 
-__all__ = ["ReportError", "load_cells", "load_run", "method_order", "write_report"]
+__all__ = ["ReportError", "RunCells", "load_cells", "load_run", "method_order", "write_report"]

@@ -53,7 +53,6 @@ class RunCells:
         return iter((self.cells, self.manifest, self.methods))
 
 
-# --------------------------------------------------------------------------- input
 def load_run(out) -> tuple[list[dict], dict]:
     """``metrics.csv`` rows and ``manifest.json`` of a results folder."""
     out = Path(out)
@@ -122,7 +121,7 @@ def trajectory_columns(manifest: dict, cells: list[dict]) -> list[str]:
 
 
 def trajectory_cells_at(cells: list[dict], seconds: float) -> tuple[int | None, dict]:
-    """The trajectory step closest to ``seconds`` and its cells, marked (:func:`mark_cells`).
+    """The trajectory step closest to ``seconds`` and its cells, marked (:func:`~benchmarks.report.stats.mark_cells`).
 
     Parameters
     ----------
@@ -175,10 +174,10 @@ def load_cells(out, seed: int | None = None) -> RunCells:
 def summarize_run(rows: list[dict], manifest: dict, methods: list[str], seed: int = 0) -> list[dict]:
     """The per-cell summaries of a run's metric rows, as the report uses them.
 
-    :func:`benchmarks.report.stats.summarize` of the rows and their :func:`derived_rows`,
+    :func:`benchmarks.report.stats.summarize` of the rows and their :func:`~benchmarks.report.stats.derived_rows`,
     with each cell's ``oracle`` flag and per-fold values (``folds``: ``{fold:
     value}``, the mean over seeds), the proper scores ranked
-    and the marks set (:func:`mark_cells`).
+    and the marks set (:func:`~benchmarks.report.stats.mark_cells`).
 
     Parameters
     ----------

@@ -33,7 +33,7 @@ def comparison_methods(at: dict, manifest: dict, methods: list[str]) -> list[tup
         ``{(method, variable, metric): cell}`` at 1 s (``table2(...)["cells"]``).
     manifest : dict
     methods : list of str
-        Methods in table order (:func:`method_order`).
+        Methods in table order (:func:`~benchmarks.report.cells.method_order`).
     """
     have = [m for m in methods if any(k[0] == m for k in at) and not is_oracle(manifest, m)]
     kfs = [m for m in have if m.startswith("kf-") and (m, AXIS_MEAN, "mae") in at]
@@ -158,7 +158,7 @@ def paper_comparison(run: RunCells, quoted: list[dict]) -> str | None:
 
     The trajectory block gives RMSE, MAE and MAPE per coordinate and ``d`` at 1 s,
     MAPE in the paper's definition (``mape``, mean ``|e / y|``; labelled
-    :data:`MAPE_PAPER_LABEL` in a run that also has ``mape_range``):
+    :data:`~benchmarks.report.tables.MAPE_PAPER_LABEL` in a run that also has ``mape_range``):
     the paper's rows as printed (their mean x,y,z: the mean of the six printed
     coordinates), then this run's ``hold``, best Kalman filter and other
     trajectory methods (:func:`comparison_methods`), each cell the mean over

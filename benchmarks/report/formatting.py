@@ -39,7 +39,7 @@ def _spread(c: dict) -> float:
 def md_cell(c: dict | None) -> str:
     """A table cell in Markdown: ``mean▼ ± std [low, high]``, bold for the best ("–" for none).
 
-    The mark is the cell's ``mark`` (:func:`mark_cells`). The std is over folds, or
+    The mark is the cell's ``mark`` (:func:`~benchmarks.report.stats.mark_cells`). The std is over folds, or
     over seeds for a method run once per seed (``n_seeds`` of 2 or more).
     """
     if c is None:

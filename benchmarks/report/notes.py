@@ -70,7 +70,7 @@ def hold_limited(cells: list[dict], methods: list[str] = ()) -> list[str]:
     ``hold``, over the same folds, each fold's value within
     :data:`HOLD_TOLERANCE` of ``hold``'s: e.g. a Kalman filter whose fitted
     noise chose the hold limit. Cells need their per-fold
-    values (``folds``, as :func:`load_cells` gives them); without them no method
+    values (``folds``, as :func:`~benchmarks.report.cells.load_cells` gives them); without them no method
     is listed.
 
     Parameters

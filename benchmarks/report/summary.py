@@ -84,13 +84,13 @@ def summary_markdown(manifest: dict, t2: dict | None, t3: dict | None, figures: 
     ----------
     manifest : dict
     t2, t3 : dict or None
-        :func:`table2` and :func:`table3`.
+        :func:`~benchmarks.report.tables.table2` and :func:`~benchmarks.report.tables.table3`.
     figures : list of Path
         The figure files written.
     out : Path
         The results folder (links are relative to it).
     t2b : dict, optional
-        :func:`table2b`, shown after the trajectory tables.
+        :func:`~benchmarks.report.tables.table2b`, shown after the trajectory tables.
     cells : list of dict, optional
         The run's cells: the glossary also names the metrics of ``per_horizon.csv``
         that they hold.

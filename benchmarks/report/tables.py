@@ -89,10 +89,10 @@ def table2(run: RunCells, quoted: list[dict] = ()) -> dict | None:
     Returns
     -------
     dict or None
-        ``md``, ``tex`` (opening with :func:`tex_header`), ``csv``; ``step``,
+        ``md``, ``tex`` (opening with :func:`~benchmarks.report.formatting.tex_header`), ``csv``; ``step``,
         ``seconds``, ``columns``, ``methods``, ``cells`` (``{(method, variable,
         metric): cell}`` at the step), ``quoted``, ``notes`` (the Markdown
-        notes under the table: a method tuned to hold, :func:`hold_limited`),
+        notes under the table: a method tuned to hold, :func:`~benchmarks.report.notes.hold_limited`),
         ``rows`` and ``paper_rows`` (:func:`table2_rows`).
     """
     cells, manifest, methods = run
@@ -181,7 +181,7 @@ def table2b(run: RunCells) -> dict | None:
 
     Columns (:data:`TABLE2B_COLUMNS`): CRPS and the interval score IS95 (means
     over x1..z2), the energy score ES and the arms' 3-D 95 % coverage (means over
-    arm1, arm2; the ``xyz`` and ``arms`` rows of :func:`derived_rows`), each
+    arm1, arm2; the ``xyz`` and ``arms`` rows of :func:`~benchmarks.report.stats.derived_rows`), each
     where a method of the run has its rows: a run made before these metrics
     existed has no Table IIb. Every trajectory method of Table II has a row; one
     without a spread (no covariance: none of these scores, nor an NLL) shows
@@ -339,7 +339,7 @@ def _quoted_table3(from_paper: dict, cols: list[tuple], seconds: float, md: list
     Parameters
     ----------
     from_paper : dict
-        :func:`quoted_values` of the state rows.
+        :func:`~benchmarks.report.quoted.quoted_values` of the state rows.
     cols : list of tuple
         The table's ``(step, seconds, metric)`` columns; a quoted accuracy goes in
         the accuracy column at ``seconds``.

@@ -9,7 +9,7 @@
   at 1 s, per method: the spread across surgeons behind the means;
 - ``fig6_state_strip``: predicted vs true state sequences of a sample test trial,
   1 s ahead (Fig. 6), the states named by the dataset's vocabulary
-  (:func:`state_vocabulary`);
+  (:func:`~benchmarks.report.figures.samples.state_vocabulary`);
 - ``fig_trajectory_sample``: the forecast paths of a sample window with the 95 %
   ellipses (x-y) and bands (z) of the methods that give a covariance (the Kalman
   filters);
@@ -21,8 +21,8 @@
 The samples come from ``samples/<method>/<fold>.npz``, written by each job for the
 first trial of its held-out user; the figures use the run's first fold.
 
-Which methods fig4, fig5 and ``fig_per_user`` draw (:func:`figure_selection`): by
-default the best method of each family (:func:`method_family`: reference, Kalman,
+Which methods fig4, fig5 and ``fig_per_user`` draw (:func:`~benchmarks.report.figures.selection.figure_selection`): by
+default the best method of each family (:func:`~benchmarks.report.figures.selection.method_family`: reference, Kalman,
 Markov/HMM, daVinciNet, learned gru) at 1 s, never an oracle, plus ``hold`` (fig4) or
 ``prior`` and the oracles, when there are at most two of them, else the best one
 (fig5). ``dvbench run`` / ``dvbench report --figure-methods NAME ...`` (the

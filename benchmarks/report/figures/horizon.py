@@ -95,7 +95,7 @@ def fig_mae(run: RunCells, quoted=(), shown=None) -> Figure | None:
     """MAE vs horizon: first the mean over x1..z2, then rows = arms, columns = x, y, z, d.
 
     One y-scale per row of panels; a line style, colour and marker per family
-    (:func:`family_styles`); band: the bootstrap 95 % CI over users.
+    (:func:`~benchmarks.report.figures.selection.family_styles`); band: the bootstrap 95 % CI over users.
 
     Parameters
     ----------
@@ -107,7 +107,7 @@ def fig_mae(run: RunCells, quoted=(), shown=None) -> Figure | None:
         as hollow black markers labelled "paper (quoted)", one shape per row
         (in the first panel the mean of their x1..z2).
     shown : list of str, optional
-        The methods to draw (default: :func:`figure_selection`'s trajectory ones).
+        The methods to draw (default: :func:`~benchmarks.report.figures.selection.figure_selection`'s trajectory ones).
     """
     cells, manifest, methods = run
     found = {c["variable"] for c in cells if c["task"] == TRAJECTORY and c["metric"] == "mae"}
@@ -183,7 +183,7 @@ def fig_mae(run: RunCells, quoted=(), shown=None) -> Figure | None:
 def fig_accuracy(run: RunCells, shown=None) -> Figure | None:
     """State accuracy and macro-F1 vs horizon; estimators at 0 s.
 
-    A colour and marker per family (:func:`family_styles`), oracles dashed.
+    A colour and marker per family (:func:`~benchmarks.report.figures.selection.family_styles`), oracles dashed.
 
     Parameters
     ----------
@@ -191,7 +191,7 @@ def fig_accuracy(run: RunCells, shown=None) -> Figure | None:
         The run's cells (per-cell summaries, the rows of ``per_horizon.csv``), manifest
         and methods in table order (:func:`benchmarks.report.cells.load_cells`).
     shown : list of str, optional
-        The methods to draw (default: :func:`figure_selection`'s state and
+        The methods to draw (default: :func:`~benchmarks.report.figures.selection.figure_selection`'s state and
         estimate ones).
     """
     cells, manifest, methods = run
@@ -248,7 +248,7 @@ def fig_per_user(run: RunCells, shown=None) -> Figure | None:
         and methods in table order (:func:`benchmarks.report.cells.load_cells`).
     shown : list of str, optional
         The methods to draw, each in the panels of its tasks (default: fig4's in
-        the MAE panel, fig5's in the accuracy one, :func:`figure_selection`).
+        the MAE panel, fig5's in the accuracy one, :func:`~benchmarks.report.figures.selection.figure_selection`).
 
     Returns
     -------

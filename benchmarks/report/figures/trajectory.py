@@ -6,12 +6,11 @@ methods that give a covariance (the Kalman filters).
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Ellipse
 
+from ..stats import COORDINATE
 from . import plotting
 
 
@@ -49,7 +48,7 @@ def fig_trajectory(samples: dict, fold: str, manifest, methods) -> Figure | None
     ref = samples[traj[0]]
     traj = [m for m in traj if int(samples[m]["traj_t"]) == int(ref["traj_t"])]
     names = [str(n) for n in ref["target_names"]]
-    arms = sorted({int(m.group(1)) for n in names if (m := re.fullmatch(r"[xyz](\d+)", n))})
+    arms = sorted({int(m.group(1)) for n in names if (m := COORDINATE.fullmatch(n))})
     cols = [[names.index(f"{a}{k}") for a in "xyz"] for k in arms
             if all(f"{a}{k}" in names for a in "xyz")]
     if not cols:
