@@ -15,7 +15,7 @@ from dvbase.forecast import STATE
 from . import paper
 from ..results import is_oracle
 from .cells import RunCells, closest_step
-from .formatting import _count, _label, _md_text, _number, _some, _var_md
+from .formatting import count_or_unknown, count_text, md_text, method_label, number_text, var_md
 from .quoted import axis_mean, quoted_number, quoted_values
 from .stats import AXIS_MEAN
 from .tables import TABLE2_METRICS, table2
@@ -38,18 +38,18 @@ def comparison_methods(at: dict, manifest: dict, methods: list[str]) -> list[tup
     have = [m for m in methods if any(k[0] == m for k in at) and not is_oracle(manifest, m)]
     kfs = [m for m in have if m.startswith("kf-") and (m, AXIS_MEAN, "mae") in at]
     best = min(kfs, key=lambda m: (at[(m, AXIS_MEAN, "mae")]["mean"], m)) if kfs else None
-    rows = [("hold", _label(manifest, "hold"))] if "hold" in have else []
+    rows = [("hold", method_label(manifest, "hold"))] if "hold" in have else []
     if best:
-        rows.append((best, _label(manifest, best) + " (best Kalman filter)"))
-    return rows + [(m, _label(manifest, m)) for m in have if m != "hold" and not m.startswith("kf-")]
+        rows.append((best, method_label(manifest, best) + " (best Kalman filter)"))
+    return rows + [(m, method_label(manifest, m)) for m in have if m != "hold" and not m.startswith("kf-")]
 
 
 def _comparison_intro(manifest: dict) -> str:
     ds = manifest.get("dataset", {})
     return (f"The daVinciNet paper's Tables II and III ({paper.CITATION}), {paper.QUOTED_NOTE}: as printed, on "
             f"its copy of JIGSAWS Suturing ({paper.PAPER_COPY}). This run: `{ds.get('name', '')}`, "
-            f"{_some(ds.get('n_trials', '?'), 'trial')} of {_count(len(ds.get('users', {})), 'user')}, "
-            f"{_count(len(manifest.get('folds', [])), 'LOUO fold')}, preset "
+            f"{count_or_unknown(ds.get('n_trials', '?'), 'trial')} of {count_text(len(ds.get('users', {})), 'user')}, "
+            f"{count_text(len(manifest.get('folds', [])), 'LOUO fold')}, preset "
             f"`{manifest.get('config', {}).get('preset')}`; "
             "each of its cells is the mean over the folds (for a method marked (k seeds), of its means over "
             "seeds). The paper reports no `hold`, so the ratio of a quoted cell to this run's `hold` compares "
@@ -59,13 +59,13 @@ def _comparison_intro(manifest: dict) -> str:
 def _trajectory_lines(t2: dict, here: list[tuple[str, str]], hold: dict | None) -> list[str]:
     """The Table II comparison, or with ``hold`` (``{(variable, metric): mean}``) its ratios to hold."""
     cols = t2["columns"]
-    lines = ["| method | metric | " + " | ".join(_var_md(v) for v in cols) + " |", "|---|---|" + "---|" * len(cols)]
+    lines = ["| method | metric | " + " | ".join(var_md(v) for v in cols) + " |", "|---|---|" + "---|" * len(cols)]
 
     def cell(x, v, metric):
         if x is None or not math.isfinite(x):
             return "–"
         if hold is None:
-            return _number(x, metric)
+            return number_text(x, metric)
         h = hold.get((v, metric))
         return f"{x / h:.2f}" if h else "–"
 
@@ -74,7 +74,7 @@ def _trajectory_lines(t2: dict, here: list[tuple[str, str]], hold: dict | None) 
         for j, (metric, label) in enumerate(rows_of):
             row = [axis_mean(values, metric, cols) if v == AXIS_MEAN and metric != "mape" else values.get((v, metric))
                    for v in cols]
-            lines.append(f"| {m if j == 0 else ''} | {_md_text(label)} | "
+            lines.append(f"| {m if j == 0 else ''} | {md_text(label)} | "
                          + " | ".join(cell(x, v, metric) for x, v in zip(row, cols)) + " |")
     for m, name in here:
         if hold is not None and m == "hold":
@@ -83,7 +83,7 @@ def _trajectory_lines(t2: dict, here: list[tuple[str, str]], hold: dict | None) 
             row = [t2["cells"].get((m, v, metric)) for v in cols]
             if all(c is None for c in row):
                 continue
-            lines.append(f"| {name if j == 0 else ''} | {_md_text(label)} | "
+            lines.append(f"| {name if j == 0 else ''} | {md_text(label)} | "
                          + " | ".join(cell(c["mean"] if c else None, v, metric) for c, v in zip(row, cols)) + " |")
     return lines + [""]
 
@@ -109,7 +109,7 @@ def _state_lines(run: RunCells, quoted: list[dict]) -> list[str]:
     for m in methods:
         if m in at:
             twin = paper.method_name(by_method[m]) if m in by_method else ""
-            lines.append(f"| {_label(manifest, m)} | {_number(at[m]['mean'], 'accuracy')} | {twin} |")
+            lines.append(f"| {method_label(manifest, m)} | {number_text(at[m]['mean'], 'accuracy')} | {twin} |")
     return lines + [""]
 
 
@@ -137,7 +137,8 @@ def _d_lines(t2: dict, best_kf: str | None) -> list[str]:
         where = ("every row of the paper is above holding the last position on this copy" if lo > h else
                  "every row of the paper is below it" if hi < h else "the paper's rows lie on both sides of it")
         kf = at.get((best_kf, d, "mae")) if best_kf else None
-        text = (f"- **{d}**: the paper's MAE is {lo:.2f}-{hi:.2f} mm over its {_count(len(got), 'row')}; this run's "
+        rows = count_text(len(got), "row")
+        text = (f"- **{d}**: the paper's MAE is {lo:.2f}-{hi:.2f} mm over its {rows}; this run's "
                 f"`hold` scores {h:.2f} mm ({lo / h:.2f}-{hi / h:.2f} × hold, cross-copy): {where}"
                 + (f"; `{best_kf}` scores {kf['mean']:.2f} mm." if kf else "."))
         axes = [f"{a}{k}" for a in "xyz"]

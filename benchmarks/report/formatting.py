@@ -15,7 +15,16 @@ from ..results import is_oracle
 from .stats import AXIS_MEAN, BETTER_MARK, WORSE_MARK
 
 
-def _number(value: float, metric: str) -> str:
+def number_text(value: float, metric: str) -> str:
+    """A cell's number as the tables print it ("–" for none or NaN).
+
+    Parameters
+    ----------
+    value : float or None
+    metric : str
+        Accuracy, macro-F1 and coverage in % with one decimal; Brier, NLL, ECE and
+        log loss with three decimals; the rest (mm, %) with two.
+    """
     if value is None or not math.isfinite(value):
         return "–"
     if metric in ("accuracy", "macro_f1") or metric.startswith("coverage"):
@@ -45,10 +54,10 @@ def md_cell(c: dict | None) -> str:
     if c is None:
         return "–"
     m = c["metric"]
-    mean = _number(c["mean"], m)
+    mean = number_text(c["mean"], m)
     mean = f"**{mean}**" if c["best"] else mean + _mark(c)
-    std = _number(_spread(c), m)
-    ci = f" [{_number(c['ci_low'], m)}, {_number(c['ci_high'], m)}]" if math.isfinite(c["ci_low"]) else ""
+    std = number_text(_spread(c), m)
+    ci = f" [{number_text(c['ci_low'], m)}, {number_text(c['ci_high'], m)}]" if math.isfinite(c["ci_low"]) else ""
     return f"{mean} ± {std}{ci}"
 
 
@@ -68,38 +77,62 @@ def tex_cell(c: dict | None) -> str:
     if c is None:
         return "--"
     m = c["metric"]
-    mean = _number(c["mean"], m)
+    mean = number_text(c["mean"], m)
     mean = f"\\textbf{{{mean}}}" if c["best"] else mean + _TEX_MARKS[_mark(c)]
-    std = _number(_spread(c), m).replace("–", "--")
+    std = number_text(_spread(c), m).replace("–", "--")
     if math.isfinite(c["ci_low"]):
-        ci = f"{_number(c['ci_low'], m)}, {_number(c['ci_high'], m)}"
+        ci = f"{number_text(c['ci_low'], m)}, {number_text(c['ci_high'], m)}"
         return f"\\begin{{tabular}}[t]{{@{{}}r@{{}}}}{mean}$\\pm${std}\\\\{{\\scriptsize[{ci}]}}\\end{{tabular}}"
     return f"{mean}$\\pm${std}"
 
 
-def _count(n: int, noun: str) -> str:
-    """``"1 seed"``, ``"3 seeds"``."""
+def count_text(n: int, noun: str) -> str:
+    """``"1 seed"``, ``"3 seeds"``: ``n`` and ``noun``, plural unless ``n`` is 1.
+
+    Parameters
+    ----------
+    n : int
+    noun : str
+    """
     return f"{n} {noun}{'' if n == 1 else 's'}"
 
 
-def _label(manifest: dict, method: str) -> str:
+def method_label(manifest: dict, method: str) -> str:
+    """A method's row label: its name, ``(oracle)`` for an oracle, ``(k seeds)`` for one trained per seed.
+
+    Parameters
+    ----------
+    manifest : dict
+        The run's ``manifest.json`` (``method_info``).
+    method : str
+    """
     n = len(manifest.get("method_info", {}).get(method, {}).get("seeds") or ())
     return (method + (" (oracle)" if is_oracle(manifest, method) and "oracle" not in method else "")
-            + (f" ({_count(n, 'seed')})" if n else ""))
+            + (f" ({count_text(n, 'seed')})" if n else ""))
 
 
-def _var_tex(v: str) -> str:
+def var_tex(v: str) -> str:
+    """A variable's column head in LaTeX: ``$x_{1}$``, ``mean $xyz$`` for the axis mean."""
     m = re.fullmatch(r"([a-z]+)(\d+)", v)
     if v == AXIS_MEAN:
         return "mean $xyz$"
     return f"${m.group(1)}_{{{m.group(2)}}}$" if m else tex_escape(v)
 
 
-def _var_md(v: str) -> str:
+def var_md(v: str) -> str:
+    """A variable's column head in Markdown: itself, ``mean x,y,z`` for the axis mean."""
     return "mean x,y,z" if v == AXIS_MEAN else v
 
 
-def _csv(records: list[dict], columns: list[str]) -> str:
+def csv_text(records: list[dict], columns: list[str]) -> str:
+    """``records`` as CSV text with a header row; floats with 6 significant digits.
+
+    Parameters
+    ----------
+    records : list of dict
+        Each with every one of ``columns``.
+    columns : list of str
+    """
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(columns)
@@ -114,19 +147,28 @@ SEED_CELL_COLUMNS = CELL_COLUMNS + ["n_seeds", "std_seeds"]
 """The CSV tables' columns in a run with ``--seeds``."""
 
 
-def _columns(manifest: dict) -> list[str]:
+def csv_columns(manifest: dict) -> list[str]:
+    """The CSV tables' columns: :data:`SEED_CELL_COLUMNS` in a run with ``--seeds``, else :data:`CELL_COLUMNS`."""
     return SEED_CELL_COLUMNS if manifest.get("seeds") is not None else CELL_COLUMNS
 
 
-def _tex_note(text: str) -> list[str]:
+def tex_note(text: str) -> list[str]:
     """A note under a LaTeX table: Markdown code spans as typewriter text."""
     parts = re.split(r"`([^`]*)`", text)
     body = "".join(f"\\texttt{{{tex_escape(x)}}}" if i % 2 else tex_escape(x) for i, x in enumerate(parts))
     return ["\\par\\smallskip", f"{{\\footnotesize {body}}}"]
 
 
-def _caption(title: str, legend: str) -> str:
-    """``\\caption{...}`` of a table: its title after the colon, the first letter capitalised, and the legend."""
+def tex_caption(title: str, legend: str) -> str:
+    """``\\caption{...}`` of a table: its title after the colon, the first letter capitalised, and the legend.
+
+    Parameters
+    ----------
+    title : str
+        The table's title (``Table II: ...``).
+    legend : str
+        The text under the table.
+    """
     head = title.split(": ", 1)[-1]
     return f"\\caption{{{tex_escape(head[:1].upper() + head[1:])}. {tex_escape(legend)}}}"
 
@@ -155,11 +197,18 @@ def tex_header(body: str, name: str, wide: bool = False) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _md_text(text: str) -> str:
+def md_text(text: str) -> str:
     """Text for a Markdown table cell: its ``|`` escaped."""
     return text.replace("|", "\\|")
 
 
-def _some(n, noun: str) -> str:
-    """:func:`_count` of a number that may be missing from the manifest (``"? trials"``)."""
-    return _count(n, noun) if isinstance(n, int) else f"{n} {noun}s"
+def count_or_unknown(n, noun: str) -> str:
+    """:func:`count_text` of a number that may be missing from the manifest (``"? trials"``).
+
+    Parameters
+    ----------
+    n : int or str
+        The number, or what the manifest gave in its place (``"?"``).
+    noun : str
+    """
+    return count_text(n, noun) if isinstance(n, int) else f"{n} {noun}s"

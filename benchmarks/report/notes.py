@@ -10,7 +10,7 @@ from collections import defaultdict
 
 from dvbase.forecast import TRAJECTORY
 
-from .formatting import _count
+from .formatting import count_text
 from .stats import BETTER_MARK, P_THRESHOLD, WORSE_MARK
 
 
@@ -18,9 +18,10 @@ HOLD_TOLERANCE = 1e-9
 """How close (mm) a method's per-fold MAE must be to ``hold``'s to count as tuned to hold."""
 
 
-def _legend(manifest: dict) -> str:
+def cell_legend(manifest: dict) -> str:
+    """The legend of a table: what a cell is (mean ± std over folds, the CI), what bold is, what (k seeds) is."""
     n = len(manifest.get("folds", []))
-    text = (f"Each cell: mean ± std over {_count(n, 'LOUO fold')} [bootstrap 95 % CI over users]. Bold: the "
+    text = (f"Each cell: mean ± std over {count_text(n, 'LOUO fold')} [bootstrap 95 % CI over users]. Bold: the "
             "best non-oracle method of the column.")
     n_seeds = {len(i["seeds"]) for i in manifest.get("method_info", {}).values() if i.get("seeds")}
     if n_seeds and max(n_seeds) >= 2:
@@ -55,10 +56,10 @@ def marks_note(manifest: dict, short: bool = False) -> str:
             "direction is the way the users' paired differences lean); no mark: no significant difference. "
             "Oracles read the true labels: never bold, never marked.")
     if n < 2:
-        return text + f" With {_count(n, 'LOUO fold')} there is no test, so no mark."
+        return text + f" With {count_text(n, 'LOUO fold')} there is no test, so no mark."
     p_min = 2.0 / 2 ** n
     if p_min >= P_THRESHOLD:
-        text += (f" With {_count(n, 'LOUO fold')} the smallest attainable p is 2 / {2 ** n} = {p_min:.3g}, so no "
+        text += (f" With {count_text(n, 'LOUO fold')} the smallest attainable p is 2 / {2 ** n} = {p_min:.3g}, so no "
                  "cell can be marked.")
     return text
 
@@ -96,7 +97,8 @@ def hold_limited(cells: list[dict], methods: list[str] = ()) -> list[str]:
     return order + sorted(found - set(order))
 
 
-def _hold_note(method: str) -> str:
+def hold_note(method: str) -> str:
+    """The note under Table II on a ``method`` that :func:`hold_limited` lists."""
     why = ("is tuned to hold (its fitted noise chose the hold limit)" if method.startswith("kf-")
            else "reduces to hold")
     tolerance = f"{HOLD_TOLERANCE:.0e}".replace("e-0", "e-")

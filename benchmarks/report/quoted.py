@@ -8,7 +8,7 @@ them, their CSV records (a ``source`` column) and the mean x,y,z of a quoted row
 from __future__ import annotations
 
 from . import paper
-from .formatting import _columns, _csv, tex_escape
+from .formatting import csv_columns, csv_text, tex_escape
 from .stats import COORDINATE, better
 
 
@@ -85,30 +85,51 @@ def quoted_number(value: float | None, metric: str, decimals: int | None = None)
     return f"{100 * value:.{d}f}" if metric == "accuracy" else f"{value:.{d}f}"
 
 
-def _row_precision(values: dict, metric: str) -> int:
-    """:func:`row_decimals` of one quoted method's ``metric`` (``values``: ``{(variable, metric): value}``)."""
+def row_precision(values: dict, metric: str) -> int:
+    """:func:`row_decimals` of one quoted method's ``metric``.
+
+    Parameters
+    ----------
+    values : dict
+        ``{(variable, metric): value}`` of the method (:func:`quoted_values`).
+    metric : str
+    """
     return row_decimals([x for (_, mm), x in values.items() if mm == metric], metric)
 
 
-def _quoted_legend(what: str) -> str:
+def quoted_legend(what: str) -> str:
+    """The legend's sentence on the quoted rows of ``what`` (``"Table II"``)."""
     return (f"Rows under the rule are {paper.QUOTED_NOTE}: the daVinciNet paper's {what} as printed, on its "
             f"copy of JIGSAWS Suturing ({paper.PAPER_COPY}); never bold, in no test and no CI.")
 
 
-def _md_rule(n_columns: int) -> str:
+def md_rule(n_columns: int) -> str:
     """The Markdown row that stands for the rule above the quoted rows."""
     return f"| *{paper.QUOTED_NOTE}* |" + " |" * (n_columns - 1)
 
 
-def _tex_rule(n_columns: int) -> list[str]:
+def tex_rule(n_columns: int) -> list[str]:
+    """The LaTeX lines of the rule above the quoted rows, spanning ``n_columns``."""
     note = tex_escape(paper.QUOTED_NOTE[0].upper() + paper.QUOTED_NOTE[1:]).replace("al. ", "al.\\ ")
     return ["\\midrule[\\heavyrulewidth]", f"\\multicolumn{{{n_columns}}}{{l}}{{\\emph{{{note}}}}} \\\\",
             "\\midrule"]
 
 
-def _quoted_record(method: str, task: str, step: int, seconds: float, variable: str, metric: str,
+def quoted_record(method: str, task: str, step: int, seconds: float, variable: str, metric: str,
                    value: float) -> dict:
-    """A quoted cell as a CSV table record: its value as the mean, no spread, no test."""
+    """A quoted cell as a CSV table record: its value as the mean, no spread, no test.
+
+    Parameters
+    ----------
+    method : str
+        The paper's row name.
+    task : str
+    step : int
+        The table's horizon step.
+    seconds : float
+    variable, metric : str
+    value : float
+    """
     nan = float("nan")
     return {"method": method, "oracle": False, "task": task, "horizon_step": step, "horizon_s": seconds,
             "variable": variable, "metric": metric, "mean": float(value), "std": nan, "ci_low": nan,
@@ -116,12 +137,22 @@ def _quoted_record(method: str, task: str, step: int, seconds: float, variable: 
             "p_vs_best": nan, "n_seeds": 0, "std_seeds": nan, SOURCE_COLUMN: paper.QUOTED_NOTE}
 
 
-def _table_csv(records: list[dict], quoted: list[dict], manifest: dict) -> str:
-    """The CSV table: computed cells, then the quoted ones with a ``source`` column (when there are any)."""
+def table_csv(records: list[dict], quoted: list[dict], manifest: dict) -> str:
+    """The CSV table: computed cells, then the quoted ones with a ``source`` column (when there are any).
+
+    Parameters
+    ----------
+    records : list of dict
+        The computed cells.
+    quoted : list of dict
+        :func:`quoted_record` of each quoted cell.
+    manifest : dict
+        The run's ``manifest.json`` (its columns, :func:`benchmarks.report.formatting.csv_columns`).
+    """
     if not quoted:
-        return _csv(records, _columns(manifest))
-    return _csv([{**c, SOURCE_COLUMN: "computed"} for c in records] + quoted,
-                _columns(manifest) + [SOURCE_COLUMN])
+        return csv_text(records, csv_columns(manifest))
+    return csv_text([{**c, SOURCE_COLUMN: "computed"} for c in records] + quoted,
+                csv_columns(manifest) + [SOURCE_COLUMN])
 
 
 def axis_mean(values: dict, metric: str, columns: list[str]) -> float | None:

@@ -6,10 +6,10 @@ import math
 from pathlib import Path
 
 from . import paper
-from .formatting import _count, _label, _some, _var_md, md_cell
+from .formatting import count_or_unknown, count_text, md_cell, method_label, var_md
 from .glossary import glossary
-from .notes import _legend, marks_note
-from .quoted import _md_rule, _row_precision, axis_mean, quoted_number
+from .notes import cell_legend, marks_note
+from .quoted import axis_mean, md_rule, quoted_number, row_precision
 from .stats import AXIS_MEAN
 
 
@@ -31,18 +31,18 @@ def _headline(t2: dict, manifest: dict, metric: str = "mae") -> list[str]:
     ratio = ["× hold"] if hold else []
     name = _HEADLINE_LABELS[metric]
     lines = [f"### Trajectory {name} (mm) at {t2['seconds']:g} s", "",
-             "| method | " + " | ".join([_var_md(v) for v in cols] + ratio) + " |",
+             "| method | " + " | ".join([var_md(v) for v in cols] + ratio) + " |",
              "|---|" + "---|" * (len(cols) + len(ratio))]
     for m in t2["methods"]:
         mean = t2["cells"].get((m, AXIS_MEAN, metric))
         extra = [f"{mean['mean'] / hold:.3f}" if mean else "–"] if hold else []
-        lines.append(f"| {_label(manifest, m)} | "
+        lines.append(f"| {method_label(manifest, m)} | "
                      + " | ".join([md_cell(t2["cells"].get((m, v, metric))) for v in cols] + extra) + " |")
     if t2.get("quoted"):
-        lines.append(_md_rule(len(cols) + len(ratio) + 1))
+        lines.append(md_rule(len(cols) + len(ratio) + 1))
         for m, values in t2["quoted"].items():
             mean = axis_mean(values, metric, cols)
-            digits = _row_precision(values, metric)
+            digits = row_precision(values, metric)
             row = [quoted_number(mean if v == AXIS_MEAN else values.get((v, metric)), metric, digits) for v in cols]
             extra = [f"{mean / hold:.3f} (cross-copy)" if mean is not None else "–"] if hold else []
             lines.append(f"| {m} | " + " | ".join(row + extra) + " |")
@@ -60,7 +60,7 @@ def _seeds_lines(manifest: dict) -> list[str]:
     info = manifest.get("method_info", {})
     seeded = [m for m in manifest.get("methods", []) if info.get(m, {}).get("seeds")]
     once = [m for m in manifest.get("methods", []) if m not in seeded]
-    text = (f"- {_count(len(seeds), 'seed')} ({', '.join(str(s) for s in seeds)}): "
+    text = (f"- {count_text(len(seeds), 'seed')} ({', '.join(str(s) for s in seeds)}): "
             + (", ".join(f"`{m}`" for m in seeded) + " trained once per seed (its random_state)"
                if seeded else "no method here is trained per seed"))
     if once:
@@ -72,7 +72,7 @@ def _horizons(hs: list[int], rate: float) -> str:
     if not hs:
         return "horizons ?"
     if min(hs) == max(hs):
-        return f"horizon {_count(min(hs), 'step')} ({min(hs) / rate:g} s)"
+        return f"horizon {count_text(min(hs), 'step')} ({min(hs) / rate:g} s)"
     return f"horizons {min(hs)}-{max(hs)} steps ({min(hs) / rate:g}-{max(hs) / rate:g} s)"
 
 
@@ -104,11 +104,12 @@ def summary_markdown(manifest: dict, t2: dict | None, t3: dict | None, figures: 
     failed = manifest.get("failed", {})
     lines = [f"# dvbench run: {ds.get('name', '')}", "",
              f"- status **{manifest.get('status', '?')}**: {manifest.get('jobs_done', '?')} of "
-             f"{_some(manifest.get('jobs_total', '?'), 'job')} done, {len(failed)} failed in the last execution "
+             f"{count_or_unknown(manifest.get('jobs_total', '?'), 'job')} done, {len(failed)} failed in the last "
+             "execution "
              f"({timing.get('this_execution', 0):.1f} s, executor {manifest.get('executor', 'local')})",
              f"- dataset `{cfg.get('dataset')}` (fingerprint `{str(ds.get('fingerprint', ''))[:12]}`): "
-             f"{_some(ds.get('n_trials', '?'), 'trial')} of {_count(len(users), 'user')}, "
-             f"{_some(ds.get('frames', '?'), 'row')} at {rate:g} Hz",
+             f"{count_or_unknown(ds.get('n_trials', '?'), 'trial')} of {count_text(len(users), 'user')}, "
+             f"{count_or_unknown(ds.get('frames', '?'), 'row')} at {rate:g} Hz",
              f"- preset `{cfg.get('preset')}`, seed {cfg.get('seed')}, T_obs {cfg.get('t_obs')}, "
              + _horizons(hs, rate),
              *_seeds_lines(manifest),
@@ -120,7 +121,7 @@ def summary_markdown(manifest: dict, t2: dict | None, t3: dict | None, figures: 
     for m in manifest.get("methods", []):
         info = manifest.get("method_info", {}).get(m, {})
         lines.append(f"- `{m}` ({'+'.join(info.get('tasks', []))}): {info.get('description', '')}")
-    lines += ["", "## Headline results", "", _legend(manifest) + " " + marks_note(manifest), ""]
+    lines += ["", "## Headline results", "", cell_legend(manifest) + " " + marks_note(manifest), ""]
     if t2:
         lines += _headline(t2, manifest, "mae") + _headline(t2, manifest, "rmse")
     if t2b:

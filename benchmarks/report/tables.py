@@ -11,11 +11,11 @@ from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 
 from ..results import is_oracle
 from .cells import RunCells, closest_step, trajectory_cells_at, trajectory_columns
-from .formatting import _caption, _columns, _csv, _label, _md_text, _tex_note, _var_md, _var_tex, md_cell, \
-    tex_cell, tex_escape, tex_header
-from .notes import _hold_note, _legend, hold_limited, marks_note
-from .quoted import _md_rule, _quoted_legend, _quoted_record, _row_precision, _table_csv, _tex_rule, quoted_number, \
-    quoted_values
+from .formatting import csv_columns, csv_text, md_cell, md_text, method_label, tex_caption, tex_cell, tex_escape, \
+    tex_header, tex_note, var_md, var_tex
+from .notes import cell_legend, hold_limited, hold_note, marks_note
+from .quoted import md_rule, quoted_legend, quoted_number, quoted_record, quoted_values, row_precision, table_csv, \
+    tex_rule
 from .stats import AXIS_MEAN, ARMS_MEAN, better, mark_cells
 
 
@@ -107,22 +107,22 @@ def table2(run: RunCells, quoted: list[dict] = ()) -> dict | None:
     traj = [m for m in methods if any(k[0] == m and k[2] in dict(rows_of) for k in at)]
     title = f"Table II: trajectory prediction at {secs:g} s ({manifest.get('dataset', {}).get('name', '')})"
     mape_notes = ([MAPE_RANGE_NOTE] + ([MAPE_PAPER_NOTE] if from_paper else [])) if has_range else []
-    legend = " ".join([_legend(manifest)] + mape_notes + ([_quoted_legend("Table II")] if from_paper else []))
-    notes = [_hold_note(m) for m in hold_limited(cells, traj)]
+    legend = " ".join([cell_legend(manifest)] + mape_notes + ([quoted_legend("Table II")] if from_paper else []))
+    notes = [hold_note(m) for m in hold_limited(cells, traj)]
     md = [f"## {title}", "", legend, "",
-          "| method | metric | " + " | ".join(_var_md(v) for v in cols) + " |",
+          "| method | metric | " + " | ".join(var_md(v) for v in cols) + " |",
           "|---|---|" + "---|" * len(cols)]
-    tex = ["\\begin{table*}[t]", "\\centering", _caption(title, legend + " " + marks_note(manifest)),
+    tex = ["\\begin{table*}[t]", "\\centering", tex_caption(title, legend + " " + marks_note(manifest)),
            "\\label{tab:trajectory}", "\\small", "\\begin{tabular}{ll" + "r" * len(cols) + "}", "\\toprule",
-           "Method & Metric & " + " & ".join(_var_tex(v) for v in cols) + " \\\\", "\\midrule"]
+           "Method & Metric & " + " & ".join(var_tex(v) for v in cols) + " \\\\", "\\midrule"]
     records = []
     for i, m in enumerate(traj):
         for j, (metric, label) in enumerate(rows_of):
             row = [at.get((m, v, metric)) for v in cols]
             if all(c is None for c in row):
                 continue
-            name = _label(manifest, m) if j == 0 else ""
-            md.append(f"| {name} | {_md_text(label)} | " + " | ".join(md_cell(c) for c in row) + " |")
+            name = method_label(manifest, m) if j == 0 else ""
+            md.append(f"| {name} | {md_text(label)} | " + " | ".join(md_cell(c) for c in row) + " |")
             tex.append(f"{tex_escape(name)} & {tex_escape(label)} & " + " & ".join(tex_cell(c) for c in row)
                        + " \\\\")
             records += [c for c in row if c is not None]
@@ -131,12 +131,12 @@ def table2(run: RunCells, quoted: list[dict] = ()) -> dict | None:
     quoted_records = _quoted_table2(from_paper, cols, step, secs, md, tex, paper_rows)
     tex += ["\\bottomrule", "\\end{tabular}"]
     for note in notes:
-        tex += _tex_note(note)
+        tex += tex_note(note)
     tex += ["\\end{table*}", ""]
     md += ["", marks_note(manifest)] + [x for note in notes for x in ("", note)]
     body = "\n".join(tex)
     return {"md": "\n".join(md) + "\n", "tex": tex_header(body, "table2.tex", wide=True) + body,
-            "csv": _table_csv(records, quoted_records, manifest), "step": step, "seconds": secs, "columns": cols,
+            "csv": table_csv(records, quoted_records, manifest), "step": step, "seconds": secs, "columns": cols,
             "methods": traj, "cells": at, "quoted": from_paper, "notes": notes, "rows": rows_of,
             "paper_rows": paper_rows}
 
@@ -146,8 +146,8 @@ def _quoted_table2(from_paper: dict, cols: list[str], step: int, secs: float, md
     """Append the paper's Table II rows (``rows_of``: their ``(metric, label)``) under a rule; their CSV records."""
     if not from_paper:
         return []
-    md.append(_md_rule(len(cols) + 2))
-    tex += _tex_rule(len(cols) + 2)
+    md.append(md_rule(len(cols) + 2))
+    tex += tex_rule(len(cols) + 2)
     records = []
     for i, (m, values) in enumerate(from_paper.items()):
         for j, (metric, label) in enumerate(rows_of):
@@ -155,11 +155,11 @@ def _quoted_table2(from_paper: dict, cols: list[str], step: int, secs: float, md
             if all(x is None for x in row):
                 continue
             name = m if j == 0 else ""
-            cells = [quoted_number(x, metric, _row_precision(values, metric)) for x in row]
-            md.append(f"| {name} | {_md_text(label)} | " + " | ".join(cells) + " |")
+            cells = [quoted_number(x, metric, row_precision(values, metric)) for x in row]
+            md.append(f"| {name} | {md_text(label)} | " + " | ".join(cells) + " |")
             tex.append(f"{tex_escape(name)} & {tex_escape(label)} & "
                        + " & ".join(x.replace("–", "--") for x in cells) + " \\\\")
-            records += [_quoted_record(m, TRAJECTORY, step, secs, v, metric, x)
+            records += [quoted_record(m, TRAJECTORY, step, secs, v, metric, x)
                         for v, x in zip(cols, row) if x is not None]
         if i < len(from_paper) - 1:
             tex.append("\\midrule")
@@ -213,11 +213,11 @@ def table2b(run: RunCells) -> dict | None:
     spread_metrics = {metric for metric, _, _ in TABLE2B_COLUMNS} | {"nll"}
     spread = {m for (m, _, metric) in at if metric in spread_metrics}
     title = f"Table IIb: probabilistic scores at {secs:g} s ({manifest.get('dataset', {}).get('name', '')})"
-    legend = _legend(manifest)
+    legend = cell_legend(manifest)
     under = [marks_note(manifest), TABLE2B_LEGEND]
     heads = [label for _, _, label in cols]
     body = ["| method | " + " | ".join(heads) + " |", "|---|" + "---|" * len(cols)]
-    tex = ["\\begin{table}[t]", "\\centering", _caption(title, " ".join([legend] + under)),
+    tex = ["\\begin{table}[t]", "\\centering", tex_caption(title, " ".join([legend] + under)),
            "\\label{tab:probabilistic}", "\\small", "\\begin{tabular}{l" + "r" * len(cols) + "}", "\\toprule",
            "Method & " + " & ".join(tex_escape(h) for h in heads) + " \\\\", "\\midrule"]
     records, missing = [], []
@@ -234,15 +234,15 @@ def table2b(run: RunCells) -> dict | None:
                          "n_folds": 0, "better": better(metric) or "", "best": False, "best_method": "",
                          "p_vs_best": nan, "n_seeds": 0, "std_seeds": nan, "note": NO_SPREAD}
                         for metric, v, _ in cols]
-        body.append(f"| {_label(manifest, m)} | " + " | ".join(md_row) + " |")
-        tex.append(f"{tex_escape(_label(manifest, m))} & " + " & ".join(tex_row) + " \\\\")
+        body.append(f"| {method_label(manifest, m)} | " + " | ".join(md_row) + " |")
+        tex.append(f"{tex_escape(method_label(manifest, m))} & " + " & ".join(tex_row) + " \\\\")
     tex += ["\\bottomrule", "\\end{tabular}", "\\end{table}", ""]
     tex_text = "\n".join(tex)
     md = [f"## {title}", "", legend, ""] + body + [x for note in under for x in ("", note)]
     body += ["", TABLE2B_LEGEND]
     return {"md": "\n".join(md) + "\n", "body": "\n".join(body),
             "tex": tex_header(tex_text, "table2b.tex") + tex_text,
-            "csv": _csv(records + missing, _columns(manifest) + ["note"]), "seconds": secs, "columns": cols,
+            "csv": csv_text(records + missing, csv_columns(manifest) + ["note"]), "seconds": secs, "columns": cols,
             "cells": at}
 
 
@@ -280,10 +280,10 @@ def table3(run: RunCells, quoted: list[dict] = ()) -> dict | None:
     title = f"Table III: surgical state prediction ({manifest.get('dataset', {}).get('name', '')})"
     s1 = next(c["horizon_s"] for c in state if c["horizon_step"] == closest_step(state, STATE, 1.0)) if state else 0.0
     from_paper = quoted_values(quoted, STATE, s1)
-    legend = _legend(manifest) + (" " + _quoted_legend("Table III") if from_paper else "")
+    legend = cell_legend(manifest) + (" " + quoted_legend("Table III") if from_paper else "")
     md = []
     tex = ["\\begin{table}[t]", "\\centering",
-           _caption(title, f"{legend} {units} {marks_note(manifest)}"),
+           tex_caption(title, f"{legend} {units} {marks_note(manifest)}"),
            "\\label{tab:state}", "\\small"]
     records, quoted_records = [], []
     if state:
@@ -303,8 +303,8 @@ def table3(run: RunCells, quoted: list[dict] = ()) -> dict | None:
             if i and is_oracle(manifest, m) and not is_oracle(manifest, rows[i - 1]):
                 tex.append("\\midrule")  # the oracles below: they read the true labels
             row = [at.get((m, step, metric)) for step, _, metric in cols]
-            md.append(f"| {_label(manifest, m)} | " + " | ".join(md_cell(c) for c in row) + " |")
-            tex.append(f"{tex_escape(_label(manifest, m))} & " + " & ".join(tex_cell(c) for c in row) + " \\\\")
+            md.append(f"| {method_label(manifest, m)} | " + " | ".join(md_cell(c) for c in row) + " |")
+            tex.append(f"{tex_escape(method_label(manifest, m))} & " + " & ".join(tex_cell(c) for c in row) + " \\\\")
             records += [c for c in row if c is not None]
         quoted_records = _quoted_table3(from_paper, cols, s1, md, tex)
         tex += ["\\bottomrule", "\\end{tabular}"]
@@ -320,8 +320,8 @@ def table3(run: RunCells, quoted: list[dict] = ()) -> dict | None:
                 "Recognition (0 s) & " + " & ".join(labels[m] for m in metrics) + " \\\\", "\\midrule"]
         for m in rows:
             row = [at.get((m, metric)) for metric in metrics]
-            md.append(f"| {_label(manifest, m)} | " + " | ".join(md_cell(c) for c in row) + " |")
-            tex.append(f"{tex_escape(_label(manifest, m))} & " + " & ".join(tex_cell(c) for c in row) + " \\\\")
+            md.append(f"| {method_label(manifest, m)} | " + " | ".join(md_cell(c) for c in row) + " |")
+            tex.append(f"{tex_escape(method_label(manifest, m))} & " + " & ".join(tex_cell(c) for c in row) + " \\\\")
             records += [c for c in row if c is not None]
         tex += ["\\bottomrule", "\\end{tabular}"]
         md.append("")
@@ -329,7 +329,7 @@ def table3(run: RunCells, quoted: list[dict] = ()) -> dict | None:
     head = [f"## {title}", "", f"{legend} {units}", ""]
     body = "\n".join(tex)
     return {"md": "\n".join(head + md + [marks_note(manifest), ""]), "body": "\n".join(md),
-            "tex": tex_header(body, "table3.tex") + body, "csv": _table_csv(records, quoted_records, manifest),
+            "tex": tex_header(body, "table3.tex") + body, "csv": table_csv(records, quoted_records, manifest),
             "quoted": from_paper}
 
 
@@ -349,14 +349,14 @@ def _quoted_table3(from_paper: dict, cols: list[tuple], seconds: float, md: list
     """
     if not from_paper:
         return []
-    md.append(_md_rule(len(cols) + 1))
-    tex += _tex_rule(len(cols) + 1)
+    md.append(md_rule(len(cols) + 1))
+    tex += tex_rule(len(cols) + 1)
     records = []
     for m, values in from_paper.items():
         row = [values.get(("state", metric)) if abs(s - seconds) < 1e-9 else None for _, s, metric in cols]
         cells = [quoted_number(x, metric) for x, (_, _, metric) in zip(row, cols)]
         md.append(f"| {m} | " + " | ".join(cells) + " |")
         tex.append(f"{tex_escape(m)} & " + " & ".join(x.replace("–", "--") for x in cells) + " \\\\")
-        records += [_quoted_record(m, STATE, step, s, "state", metric, x)
+        records += [quoted_record(m, STATE, step, s, "state", metric, x)
                     for x, (step, s, metric) in zip(row, cols) if x is not None]
     return records

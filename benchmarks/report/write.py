@@ -53,7 +53,7 @@ from ..results import atomic_write_text
 from .cells import load_cells
 from .comparison import PAPER_COMPARISON_CAVEATS, paper_comparison
 from .figures import write_figures
-from .formatting import _columns, _csv
+from .formatting import csv_columns, csv_text
 from .summary import summary_markdown
 from .tables import table2, table2b, table3
 
@@ -104,7 +104,7 @@ def write_report(out, seed: int | None = None, quoted: bool = True, figure_metho
         atomic_write_text(tables / name, text)
         written.append(tables / name)
 
-    put("per_horizon.csv", _csv(cells, _columns(manifest)))
+    put("per_horizon.csv", csv_text(cells, csv_columns(manifest)))
     t2 = table2(run, from_paper)
     t2b = table2b(run)
     t3 = table3(run, from_paper)
