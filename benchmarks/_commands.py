@@ -75,7 +75,6 @@ def write_run_report(out, several: bool, **options) -> None:
 
 def cmd_run(args) -> int:
     from .config import ConfigError, resolve_config
-    from .report.figures.core import figure_methods as drawing
     from .run.multitask import execute_tasks, is_multitask, plan_tasks
     from .run.progress import stderr_is_terminal
     from .run.suite import execute, plan_run
@@ -101,8 +100,7 @@ def cmd_run(args) -> int:
         raise UsageError(str(e)) from None
     out = result.out
     if config.report:  # the report is its own step, after the run
-        with drawing(config.figure_methods):
-            write_run_report(out, several, seed=config.seed, quoted=config.quoted)
+        write_run_report(out, several, seed=config.seed, quoted=config.quoted, figure_methods=config.figure_methods)
         if not args.quiet and (out / "summary.md").exists():
             print((out / "summary.md").read_text())
         print(f"results in {out}/ ({time.time() - t0:.1f} s): metrics.csv, manifest.json, summary.md, "
@@ -243,21 +241,19 @@ def cmd_score(args) -> int:
 def cmd_report(args) -> int:
     from .report.crosstask import is_tasks_run, write_tasks_report
     from .studies.tasks import is_study, write_study_report
-    from .report.figures.core import figure_methods as drawing
-    from .report.core import ReportError, load_run, method_order, write_report
+    from .report import ReportError, load_run, method_order, write_report
 
     shown = figure_methods_of(args)
     try:
         if shown is not None:  # before anything is written
             rows, manifest = load_run(args.dir)
             check_figure_methods(shown, method_order(manifest, rows))
-        with drawing(shown):
-            if is_tasks_run(args.dir):  # each task's report, then the headline over the tasks
-                paths = write_tasks_report(args.dir, seed=args.seed, quoted=not args.no_quoted)
-                if is_study(args.dir):
-                    paths += write_study_report(args.dir, seed=args.seed)
-            else:
-                paths = write_report(args.dir, seed=args.seed, quoted=not args.no_quoted)
+        if is_tasks_run(args.dir):  # each task's report, then the headline over the tasks
+            paths = write_tasks_report(args.dir, seed=args.seed, quoted=not args.no_quoted, figure_methods=shown)
+            if is_study(args.dir):
+                paths += write_study_report(args.dir, seed=args.seed)
+        else:
+            paths = write_report(args.dir, seed=args.seed, quoted=not args.no_quoted, figure_methods=shown)
     except ReportError as e:
         raise UsageError(str(e)) from None
     print(f"wrote {len(paths)} files in {args.dir}: summary.md, tables/, figures/")

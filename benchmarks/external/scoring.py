@@ -11,7 +11,7 @@ in a new results folder::
     OUT/jobs/<name>/<fold>.csv         the submission's rows per fold
     OUT/samples/<method>/<fold>.npz    the submission's sample predictions, the others' copied
     OUT/leakage.md                     the leakage checks (:mod:`benchmarks.external.leakage`)
-    OUT/summary.md, tables/, figures/  :func:`benchmarks.report.core.write_report`, with the submission's
+    OUT/summary.md, tables/, figures/  :func:`benchmarks.report.write_report`, with the submission's
                                        section (how much was scored, the checks) at the end of summary.md
 
 The protocol comes from ``--windows EXPORT.json``, else the submission's sidecar, else
@@ -37,7 +37,7 @@ import numpy as np
 from ..config import ConfigError, parse_horizons
 from ..run.jobs import prediction_sample, score_forecasts
 from .leakage import diagnose, diagnostics_markdown, window_measures
-from ..report.core import ReportError, load_run, write_report
+from ..report import ReportError, load_run, write_report
 from ..results import atomic_write_bytes, atomic_write_text, job_paths, metrics_csv_text, safe_name, sort_key
 from .submission import SubmissionError, read_meta, read_submission  # noqa: F401  (SubmissionError re-exported)
 from .windows import export_protocol, fold_windows, load_trials, read_export
@@ -383,8 +383,9 @@ def write_score(out: Path, ctx: ScoreContext, sub, rows: list, samples: dict, di
     manifest = score_manifest(ctx, sub, diag, seconds)
     atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=2, default=str) + "\n")
     section = submission_markdown(ctx, sub, diag)
-    atomic_write_text(out / "leakage.md", f"# Leakage checks: `{sub.method}`\n\n" + section + "\n")
-    write_report(out, seed=int(manifest.get("seed", 0)))  # it appends the section, read from leakage.md
+    leakage = f"# Leakage checks: `{sub.method}`\n\n" + section + "\n"
+    atomic_write_text(out / "leakage.md", leakage)
+    write_report(out, seed=int(manifest.get("seed", 0)), leakage=leakage)  # it appends the section
 
 
 def score_submission(submission, *, windows=None, against=None, methods=None, dataset=None, out=None,

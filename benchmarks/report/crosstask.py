@@ -1,7 +1,7 @@
 """The report of a run of several tasks: one headline table over the tasks, a paired test, a figure.
 
 Each task folder of such a run (``OUT/tasks/<Task>/``) has its own report
-(:func:`benchmarks.report.core.write_report`). Over them this module writes
+(:func:`benchmarks.report.write.write_report`). Over them this module writes
 
 - ``tables/tasks_headline.{md,csv}``: per task, ``hold``, the best tuned filter and
   the best learned model (trajectory MAE, mean over x1..z2, at 0.5 / 1 / 2 s), the
@@ -33,16 +33,18 @@ import numpy as np
 
 from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 
-from .core import ReportError, load_cells, write_report
+from .cells import ReportError, load_cells
+from .figures.selection import method_family
 from ..results import TASKS_DIR, atomic_write_text
 from .stats import AXIS_MEAN, wilcoxon_p
+from .write import write_report
 
 HEADLINE_S = (0.5, 1.0, 2.0)
 """The horizons (s) of the headline table."""
 TEST_S = 1.0
 """The horizon (s) of the paired tests and of the rows they pair."""
 LEARNED = ("gru", "davincinet")
-"""The families of learned methods (:func:`benchmarks.report.figures.core.method_family`)."""
+"""The families of learned methods (:func:`benchmarks.report.figures.selection.method_family`)."""
 
 
 def task_folders(out) -> list[str]:
@@ -73,13 +75,22 @@ def is_tasks_run(out) -> bool:
 
 
 def _family(manifest: dict, method: str) -> str:
-    from .figures.core import method_family  # matplotlib only where a figure is drawn
-
     return method_family(manifest, method)
 
 
-def _at(cells: list[dict], task: str, metric: str, seconds: float, variable: str | None = None) -> dict:
-    """``{method: cell}`` at each method's scored horizon closest to ``seconds`` (ties: the shorter)."""
+def cells_at(cells: list[dict], task: str, metric: str, seconds: float, variable: str | None = None) -> dict:
+    """``{method: cell}`` at each method's scored horizon closest to ``seconds`` (ties: the shorter).
+
+    Parameters
+    ----------
+    cells : list of dict
+        A run's cells (:func:`benchmarks.report.load_cells`).
+    task, metric : str
+        The forecast kind and metric of the cells to take.
+    seconds : float
+    variable : str, optional
+        Only the cells of this variable (e.g. the mean over x, y, z).
+    """
     out: dict = {}
     for c in cells:
         if c["task"] != task or c["metric"] != metric or (variable is not None and c["variable"] != variable):
@@ -161,7 +172,7 @@ def choose_rows(cells: list[dict], manifest: dict, methods: list[str]) -> dict:
     Parameters
     ----------
     cells : list of dict
-        :func:`benchmarks.report.core.load_cells` of the task's folder.
+        :func:`benchmarks.report.cells.load_cells` of the task's folder.
     manifest : dict
     methods : list of str
         In table order (ties go to the first).
@@ -169,7 +180,7 @@ def choose_rows(cells: list[dict], manifest: dict, methods: list[str]) -> dict:
     out = {}
     for role, kind, families, higher, learned in ROLES:
         metric, variable = _metric(kind, role)
-        at = _at(cells, kind, metric, TEST_S if kind != ESTIMATE else 0.0, variable)
+        at = cells_at(cells, kind, metric, TEST_S if kind != ESTIMATE else 0.0, variable)
         if role == "hold":
             if "hold" in at:
                 out[role] = "hold"
@@ -186,8 +197,9 @@ def headline_records(per_task: dict) -> list[dict]:
 
     Parameters
     ----------
-    per_task : dict of str to tuple
-        ``{task: (cells, manifest, methods)}`` of :func:`benchmarks.report.core.load_cells`.
+    per_task : dict of str to RunCells
+        ``{task: RunCells}`` of :func:`benchmarks.report.cells.load_cells` (it unpacks as
+        ``cells, manifest, methods``).
 
     Returns
     -------
@@ -199,7 +211,7 @@ def headline_records(per_task: dict) -> list[dict]:
     records = []
     for task, (cells, manifest, methods) in per_task.items():
         rows = choose_rows(cells, manifest, methods)
-        hold = {s: _at(cells, TRAJECTORY, "mae", s, AXIS_MEAN).get("hold") for s in HEADLINE_S}
+        hold = {s: cells_at(cells, TRAJECTORY, "mae", s, AXIS_MEAN).get("hold") for s in HEADLINE_S}
         for role, kind, *_ in ROLES:
             method = rows.get(role)
             if method is None:
@@ -209,10 +221,10 @@ def headline_records(per_task: dict) -> list[dict]:
             else:
                 wanted = [(_metric(kind)[0], s) for s in HEADLINE_S]
             for metric, s in wanted:
-                c = _at(cells, kind, metric, s, AXIS_MEAN if kind == TRAJECTORY else None).get(method)
+                c = cells_at(cells, kind, metric, s, AXIS_MEAN if kind == TRAJECTORY else None).get(method)
                 if c is None:
                     continue
-                ratio = _ratio(c, hold.get(s)) if kind == TRAJECTORY else float("nan")
+                ratio = ratio_to_hold(c, hold.get(s)) if kind == TRAJECTORY else float("nan")
                 records.append({"task": task, "role": role, "method": method, "kind": kind, "metric": metric,
                                 "horizon_s": float(c["horizon_s"]), "mean": float(c["mean"]),
                                 "ci_low": float(c["ci_low"]), "ci_high": float(c["ci_high"]),
@@ -220,8 +232,15 @@ def headline_records(per_task: dict) -> list[dict]:
     return records
 
 
-def _ratio(cell: dict, hold: dict | None) -> float:
-    """The mean over users of the cell's per-user ratio to ``hold``."""
+def ratio_to_hold(cell: dict, hold: dict | None) -> float:
+    """The mean over users of the cell's per-user ratio to ``hold`` (NaN without a common user).
+
+    Parameters
+    ----------
+    cell, hold : dict
+        Cells of one horizon and variable (their ``folds``: the value per held-out user);
+        ``hold`` None gives NaN.
+    """
     if hold is None:
         return float("nan")
     common = sorted(set(cell.get("folds") or {}) & set(hold.get("folds") or {}))
@@ -257,7 +276,7 @@ def paired_tests(per_task: dict) -> list[dict]:
             if a_role not in rows or b_role not in rows:
                 continue
             metric, variable = _metric(kind)
-            at = _at(cells, kind, metric, TEST_S, variable)
+            at = cells_at(cells, kind, metric, TEST_S, variable)
             ca, cb = at[rows[a_role]], at[rows[b_role]]
             hold = at.get("hold") if kind == TRAJECTORY else None
             if kind == TRAJECTORY and hold is None:
@@ -382,7 +401,7 @@ def ratio_curves(per_task: dict) -> dict:
                           key=lambda c: c["horizon_step"])
             if mine and m != "hold":
                 curves[m] = (np.array([float(c["horizon_s"]) for c in mine]),
-                             np.array([_ratio(c, hold[c["horizon_step"]]) for c in mine]))
+                             np.array([ratio_to_hold(c, hold[c["horizon_step"]]) for c in mine]))
         out[task] = curves
     return out
 
@@ -392,13 +411,13 @@ def fig_tasks_ratio(per_task: dict):
 
     Parameters
     ----------
-    per_task : dict of str to tuple
-        ``{task: (cells, manifest, methods)}``.
+    per_task : dict of str to RunCells
+        ``{task: RunCells}`` (:func:`load_tasks`).
     """
     from matplotlib.figure import Figure
 
-    from .figures.core import _label, family_styles
     from .figures.plotting import legend_below
+    from .figures.selection import family_styles, legend_label
 
     curves = ratio_curves(per_task)
     tasks = [t for t, c in curves.items() if c]
@@ -414,7 +433,7 @@ def fig_tasks_ratio(per_task: dict):
             st = styles[m]
             (line,) = ax.plot(s, r, color=st["color"], linestyle=st["linestyle"], marker=st["marker"],
                               mfc=st["mfc"], markevery=max(1, len(s) // 5), lw=1.4, ms=4)
-            seen.setdefault(_label(m, st), line)
+            seen.setdefault(legend_label(m, st), line)
         ax.axhline(1.0, color="0.4", lw=0.8)
         ax.set_title(task, fontsize=10)
         ax.set_xlabel("horizon (s)")
@@ -425,7 +444,7 @@ def fig_tasks_ratio(per_task: dict):
 
 
 def load_tasks(out, seed: int | None = None) -> dict:
-    """``{task: (cells, manifest, methods)}`` of each task folder of ``out``.
+    """``{task: RunCells}`` (:func:`benchmarks.report.cells.load_cells`) of each task folder of ``out``.
 
     Parameters
     ----------
@@ -437,7 +456,8 @@ def load_tasks(out, seed: int | None = None) -> dict:
     return {t: load_cells(Path(out) / TASKS_DIR / t, seed) for t in task_folders(out)}
 
 
-def write_tasks_report(out, seed: int | None = None, quoted: bool = True, each: bool = True) -> list[Path]:
+def write_tasks_report(out, seed: int | None = None, quoted: bool = True, each: bool = True,
+                       figure_methods=None) -> list[Path]:
     """Write the cross-task headline, the figure and ``summary.md`` of a run of several tasks.
 
     Parameters
@@ -447,9 +467,12 @@ def write_tasks_report(out, seed: int | None = None, quoted: bool = True, each: 
     seed : int, optional
         Bootstrap seed (each task run's seed by default).
     quoted : bool, default True
-        As for :func:`benchmarks.report.core.write_report`, for each task's report.
+        As for :func:`benchmarks.report.write.write_report`, for each task's report.
     each : bool, default True
         Also (re)write each task folder's own report.
+    figure_methods : list of str, optional
+        The methods each task's figures draw (``--figure-methods``,
+        :func:`benchmarks.report.write.write_report`); None: each one's default selection.
 
     Returns
     -------
@@ -461,7 +484,7 @@ def write_tasks_report(out, seed: int | None = None, quoted: bool = True, each: 
     ReportError
         ``out`` holds no run of several tasks, or no task of it has results.
     """
-    from .figures.core import _save
+    from .figures.plotting import save
 
     out = Path(out)
     tasks = task_folders(out)
@@ -470,7 +493,7 @@ def write_tasks_report(out, seed: int | None = None, quoted: bool = True, each: 
     written = []
     if each:
         for t in tasks:
-            written += write_report(out / TASKS_DIR / t, seed=seed, quoted=quoted)
+            written += write_report(out / TASKS_DIR / t, seed=seed, quoted=quoted, figure_methods=figure_methods)
     per_task = load_tasks(out, seed)
     records = headline_records(per_task)
     tests = paired_tests(per_task)
@@ -479,7 +502,7 @@ def write_tasks_report(out, seed: int | None = None, quoted: bool = True, each: 
         atomic_write_text(out / "tables" / name, text)
         written.append(out / "tables" / name)
     fig = fig_tasks_ratio(per_task)
-    figures = _save(fig, out, "fig_tasks_ratio") if fig is not None else []
+    figures = save(fig, out, "fig_tasks_ratio") if fig is not None else []
     written += figures
     links = "\n".join(f"- {t}: [tasks/{t}/summary.md]({TASKS_DIR}/{t}/summary.md)" for t in tasks)
     figure = "\n".join(f"![{p.stem}]({p.relative_to(out).as_posix()})" for p in figures if p.suffix == ".png")

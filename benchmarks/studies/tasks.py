@@ -33,7 +33,7 @@ from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 
 from .. import registry
 from ..config import ConfigError, RunConfig
-from ..report.crosstask import _at, _ratio, load_tasks, records_csv
+from ..report.crosstask import cells_at, load_tasks, ratio_to_hold, records_csv
 from ..run.multitask import TasksPlan, execute_tasks, plan_tasks
 from ..results import atomic_write_text
 from ..report.stats import AXIS_MEAN
@@ -172,7 +172,7 @@ def study_records(per_task: dict) -> list[dict]:
         for kind, metric, seconds in ((TRAJECTORY, "mae", STUDY_S), (STATE, "accuracy", STUDY_S),
                                       (ESTIMATE, "accuracy", (0.0,))):
             for s in seconds:
-                at = _at(cells, kind, metric, s, AXIS_MEAN if kind == TRAJECTORY else None)
+                at = cells_at(cells, kind, metric, s, AXIS_MEAN if kind == TRAJECTORY else None)
                 hold = at.get("hold") if kind == TRAJECTORY else None
                 for name in methods:
                     c = at.get(name)
@@ -184,7 +184,7 @@ def study_records(per_task: dict) -> list[dict]:
                     records.append({"task": task, "method": base, "mode": mode, "kind": kind, "metric": metric,
                                     "horizon_s": float(c["horizon_s"]), "mean": float(c["mean"]),
                                     "ci_low": float(c["ci_low"]), "ci_high": float(c["ci_high"]),
-                                    "ratio_to_hold": _ratio(c, hold) if hold is not None else float("nan")})
+                                    "ratio_to_hold": ratio_to_hold(c, hold) if hold is not None else float("nan")})
     return records
 
 
@@ -296,7 +296,7 @@ def write_study_report(out, seed: int | None = None) -> list[Path]:
     list of Path
         The files written.
     """
-    from ..report.figures.core import _save
+    from ..report.figures.plotting import save
 
     out = Path(out)
     written = []
@@ -307,7 +307,7 @@ def write_study_report(out, seed: int | None = None) -> list[Path]:
         written.append(out / name)
     fig = fig_tasks_study(records)
     if fig is not None:
-        written += _save(fig, out, "fig_tasks_study")
+        written += save(fig, out, "fig_tasks_study")
     return written
 
 

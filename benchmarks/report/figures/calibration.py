@@ -6,9 +6,9 @@
 - ``fig_coverage_horizon``: the 95 % region's coverage against the horizon, per arm;
 - ``fig_state_reliability``: the state forecasts' reliability diagram at 1 s (the
   share of correct top-label forecasts per confidence bin, pooled over every fold);
-- (``fig_conformal_sample``, a method's own 95 % regions beside those of its
-  ``conformal(...)`` wrapper, is drawn by :mod:`benchmarks.report.figures.core` from
-  :func:`conformal_pairs`.)
+- ``fig_conformal_sample``: a method's own 95 % regions beside those of its
+  ``conformal(...)`` wrapper (:func:`conformal_pairs`), on the sample window of
+  :func:`benchmarks.report.figures.trajectory.fig_trajectory`.
 
 The coverage curves come from the ``coverage{LL}`` rows of ``per_horizon.csv``
 (variables ``arm1``, ``arm2``), the reliability bins from every job's sample
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -27,6 +28,10 @@ from dvbase.forecast import STATE, TRAJECTORY
 from dvbase.metrics import ReliabilityBins
 
 from .plotting import colours, legend_below
+from .trajectory import fig_trajectory
+
+if TYPE_CHECKING:
+    from ..cells import RunCells
 from ...results import is_oracle, sample_path
 
 LEVELS = (50, 80, 90, 95, 99)
@@ -56,22 +61,21 @@ def _at(values: dict, seconds: float):
     return values[s] if abs(s - seconds) <= 0.05 else None
 
 
-def fig_coverage_levels(cells, manifest, methods) -> Figure | None:
+def fig_coverage_levels(run: RunCells) -> Figure | None:
     """Empirical against nominal coverage of the arms' 3-D regions at 0.5, 1 and 2 s.
 
     Parameters
     ----------
-    cells : list of dict
-        Per-cell summaries (the rows of ``per_horizon.csv``).
-    manifest : dict
-    methods : list of str
-        Methods in table order.
+    run : RunCells
+        The run's cells (per-cell summaries, the rows of ``per_horizon.csv``), manifest
+        and methods in table order (:func:`benchmarks.report.cells.load_cells`).
 
     Returns
     -------
     Figure or None
         None when no method has coverage rows at several levels.
     """
+    cells, manifest, methods = run
     by_level = {lv: _coverage(cells, lv) for lv in LEVELS}
     shown = [m for m in methods if sum(m in by_level[lv] for lv in LEVELS) >= 2]
     if not shown:
@@ -102,20 +106,21 @@ def fig_coverage_levels(cells, manifest, methods) -> Figure | None:
     return fig
 
 
-def fig_coverage_horizon(cells, manifest, methods, level: int = 95) -> Figure | None:
+def fig_coverage_horizon(run: RunCells, level: int = 95) -> Figure | None:
     """Coverage of the arms' 95 % 3-D regions against the horizon, one panel per arm.
 
     Parameters
     ----------
-    cells : list of dict
-    manifest : dict
-    methods : list of str
+    run : RunCells
+        The run's cells (per-cell summaries, the rows of ``per_horizon.csv``), manifest
+        and methods in table order (:func:`benchmarks.report.cells.load_cells`).
     level : int, default 95
 
     Returns
     -------
     Figure or None
     """
+    cells, manifest, methods = run
     cov = _coverage(cells, level)
     shown = [m for m in methods if m in cov]
     if not shown:
@@ -228,3 +233,29 @@ def conformal_pairs(methods) -> list[tuple[str, str]]:
         if hit and hit.group(1) in methods:
             pairs.append((hit.group(1), m))
     return pairs
+
+
+def fig_conformal_sample(samples: dict, fold: str, manifest, methods) -> Figure | None:
+    """The first conformal pair's forecast path: the method's own 95 % regions beside the calibrated ones.
+
+    Parameters
+    ----------
+    samples : dict of str to dict
+        Per method, the arrays of :func:`benchmarks.run.jobs.prediction_sample`.
+    fold : str
+    manifest : dict
+    methods : list of str
+
+    Returns
+    -------
+    Figure or None
+        None when the run has no method next to its ``conformal(...)`` wrapper.
+    """
+    for pair in conformal_pairs(methods):
+        if all("traj_mean" in samples.get(m, {}) for m in pair):
+            fig = fig_trajectory(samples, fold, manifest, list(pair))
+            if fig is not None:
+                fig.suptitle(f"{pair[0]}: its own 95 % regions and those calibrated by {pair[1]} "
+                             f"(held-out user {fold})", fontsize=10)
+                return fig
+    return None
