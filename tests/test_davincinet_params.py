@@ -7,7 +7,6 @@ import pytest
 import torch
 from sklearn.base import clone
 
-from dvbase.checks import default_check_data
 from dvbase.data import make_windows
 from davincinet.checkpoint import load_checkpoint, save_checkpoint
 from davincinet.fusion import FusionKVE
@@ -29,15 +28,7 @@ DEFAULTS = {
 keys, manifests and resume keys are made of (with the class's dotted path, unchanged)."""
 FLAT = sorted(DEFAULTS)
 
-TINY = dict(variant="kin", kin_hidden=8, decoder_hidden=12, epochs=2, batch_size=32, t_obs=10, horizon=5,
-            train_stride=3, valid_stride=3, estimator_crossfit=0, progress=False)
-
-
-@pytest.fixture(scope="module")
-def data():
-    d = default_check_data(0)
-    u = d.users()
-    return d.select(users=u[:-2]), d.select(users=u[-2]), d.select(users=u[-1])
+from test_davincinet_recipe import TINY, data  # noqa: E402,F401  (the recipe tests' small model and split)
 
 
 @pytest.fixture(scope="module")
