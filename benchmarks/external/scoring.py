@@ -35,10 +35,10 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..config import ConfigError, parse_horizons
-from ..run.jobs import prediction_sample, score_forecasts
-from .leakage import diagnose, diagnostics_markdown, window_measures
 from ..report import ReportError, load_run, write_report
 from ..results import atomic_write_bytes, atomic_write_text, job_paths, metrics_csv_text, safe_name, sort_key
+from ..run.jobs import prediction_sample, score_forecasts
+from .leakage import diagnose, diagnostics_markdown, window_measures
 from .submission import SubmissionError, read_meta, read_submission  # noqa: F401  (SubmissionError re-exported)
 from .windows import export_protocol, fold_windows, load_trials, read_export
 

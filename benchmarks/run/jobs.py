@@ -29,9 +29,9 @@ from dvbase.forecast import ESTIMATE, STATE, TRAJECTORY
 from dvbase.metrics import (SEQUENCE_METRICS, classification_scores, reliability_bins, sequence_scores, state_scores,
                             trajectory_scores)
 
-from .cache import ModelCache
 from ..pooling import (choose_on_validation, mask_to_task, training_data, validation_scores,
                       validation_windows)
+from .cache import ModelCache
 
 SAMPLE_STEP_S = 1.0
 """Lead time of the sampled state sequence (the paper's Fig. 6 is at 1 s)."""

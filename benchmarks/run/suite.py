@@ -48,18 +48,18 @@ from dvbase.data import DataFormatError, TrialSet, leave_one_user_out
 from dvbase.forecast import ESTIMATE, STATE
 
 from .. import registry
-from .cache import IGNORED_PARAMS, ModelCache, cache_key, canonical, code_fingerprint
 from ..config import ConfigError, RunConfig, resolve_config  # noqa: F401  (re-exported)
 from ..datasets import DatasetSpecError, load_dataset
-from .executors import make_executor
-from .jobs import FoldData, Job, JobResult
-from . import _provenance as provenance
-from ._pooled import fold_other_tasks, fold_valid_other_tasks, method_train_tasks, pooled_key
-from .progress import JobProgress
 from ..pooling import SAME, UNSEEN, candidates, check_pooling
 from ..pooling import label as pooling_label
-from ..results import (RunResult, atomic_write_bytes, atomic_write_text, check_resume, clean_partial, collect_rows, job_paths,
-                      metrics_csv_text, sort_key)
+from ..results import (RunResult, atomic_write_bytes, atomic_write_text, check_resume, clean_partial, collect_rows,
+                       job_paths, metrics_csv_text, sort_key)
+from . import _provenance as provenance
+from ._pooled import fold_other_tasks, fold_valid_other_tasks, method_train_tasks, pooled_key
+from .cache import IGNORED_PARAMS, ModelCache, cache_key, canonical, code_fingerprint
+from .executors import make_executor
+from .jobs import FoldData, Job, JobResult
+from .progress import JobProgress
 
 log = logging.getLogger("dvbench")
 
