@@ -319,7 +319,7 @@ def test_a_synthetic_run_carries_no_quoted_rows(tmp_path, monkeypatch):
     monkeypatch.setattr(benchmarks.report, "write_report", lambda out, **kw: seen.update(kw))
     assert main(["run", "-q", "--config", str(tmp_path / "c.toml"), "--methods", "hold", "--folds", "B",
                  "--horizons", "10", "--no-quoted", "--out", str(tmp_path / "off")]) == 0
-    assert seen == {"seed": 0, "quoted": False}
+    assert seen == {"seed": 0, "quoted": False, "figure_methods": None}
     assert build_parser().parse_args(["report", "x", "--no-quoted"]).no_quoted
 
 
