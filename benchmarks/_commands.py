@@ -59,18 +59,17 @@ def check_figure_methods(names, methods) -> None:
                          f"allowed: {', '.join(methods)}")
 
 
-def write_run_report(out, several: bool, **options) -> None:
-    """The report of a finished run: each task's and the headline over them, or the run's."""
+def write_run_report(result, several: bool, **options) -> None:
+    """The report of a finished run (a RunResult): each task's and the headline over them, or the run's."""
     if several:
         from .report.crosstask import write_tasks_report
-        from .results import read_metrics
 
-        if read_metrics(out / "metrics.csv"):  # a headline needs some task's results
-            write_tasks_report(out, **options)
+        if result.rows:  # a headline needs some task's results
+            write_tasks_report(result.out, **options)
     else:
         from .report import write_report
 
-        write_report(out, **options)
+        write_report(result.out, **options)
 
 
 def cmd_run(args) -> int:
@@ -100,7 +99,7 @@ def cmd_run(args) -> int:
         raise UsageError(str(e)) from None
     out = result.out
     if config.report:  # the report is its own step, after the run
-        write_run_report(out, several, seed=config.seed, quoted=config.quoted, figure_methods=config.figure_methods)
+        write_run_report(result, several, seed=config.seed, quoted=config.quoted, figure_methods=config.figure_methods)
         if not args.quiet and (out / "summary.md").exists():
             print((out / "summary.md").read_text())
         print(f"results in {out}/ ({time.time() - t0:.1f} s): metrics.csv, manifest.json, summary.md, "
@@ -163,7 +162,7 @@ def cmd_study_tasks(args) -> int:
         raise UsageError(str(e)) from None
     out = result.out
     if config.report:  # each task's report, the headline over the tasks, then the study's tables
-        write_run_report(out, True, seed=config.seed, quoted=config.quoted)
+        write_run_report(result, True, seed=config.seed, quoted=config.quoted)
         write_study_report(out, seed=config.seed)
         if not args.quiet:
             print((out / "study.md").read_text())

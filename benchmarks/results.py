@@ -25,6 +25,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import io
+import json
 import os
 import re
 import tempfile
@@ -55,10 +56,13 @@ class RunResult:
         The results folder (``metrics.csv``, ``manifest.json``, ``jobs/``).
     manifest : dict
         ``manifest.json`` as written (see :mod:`benchmarks.run.suite`).
+    rows : list of dict
+        The rows of ``metrics.csv``, as :func:`read_metrics` gives them.
     """
 
     out: Path
     manifest: dict
+    rows: list
 
     @property
     def failed(self) -> dict:
@@ -67,6 +71,21 @@ class RunResult:
 
     def __fspath__(self) -> str:
         return str(self.out)
+
+
+def write_manifest(out: Path, manifest: dict) -> dict:
+    """Write ``out/manifest.json`` atomically; return the manifest as a reader of the file sees it.
+
+    Parameters
+    ----------
+    out : Path
+        The results folder.
+    manifest : dict
+        Values that are not JSON (paths, numpy scalars) are written as their ``str``.
+    """
+    text = json.dumps(manifest, indent=2, default=str)
+    atomic_write_text(Path(out) / "manifest.json", text + "\n")
+    return json.loads(text)
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

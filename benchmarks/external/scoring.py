@@ -24,7 +24,6 @@ passed every check.
 from __future__ import annotations
 
 import io
-import json
 import shutil
 import time
 import warnings
@@ -36,7 +35,8 @@ import numpy as np
 
 from ..config import ConfigError, parse_horizons
 from ..report import ReportError, load_run, write_report
-from ..results import atomic_write_bytes, atomic_write_text, job_paths, metrics_csv_text, safe_name, sort_key
+from ..results import (atomic_write_bytes, atomic_write_text, job_paths, metrics_csv_text, safe_name, sort_key,
+                       write_manifest)
 from ..run.jobs import prediction_sample, score_forecasts
 from .leakage import diagnose, diagnostics_markdown, window_measures
 from .submission import SubmissionError, read_meta, read_submission  # noqa: F401  (SubmissionError re-exported)
@@ -381,7 +381,7 @@ def write_score(out: Path, ctx: ScoreContext, sub, rows: list, samples: dict, di
                 shutil.copyfile(f, dest)
     atomic_write_text(out / "metrics.csv", metrics_csv_text(sorted(ctx.against_rows + rows, key=sort_key), seeded))
     manifest = score_manifest(ctx, sub, diag, seconds)
-    atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=2, default=str) + "\n")
+    write_manifest(out, manifest)
     section = submission_markdown(ctx, sub, diag)
     leakage = f"# Leakage checks: `{sub.method}`\n\n" + section + "\n"
     atomic_write_text(out / "leakage.md", leakage)

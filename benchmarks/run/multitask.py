@@ -28,7 +28,8 @@ from pathlib import Path
 
 from ..config import ConfigError, RunConfig
 from ..datasets import DatasetSpecError, load_tasks, task_selection
-from ..results import SEED_COLUMN, RunResult, TASKS_DIR, atomic_write_text, check_resume, metrics_csv_text, read_metrics
+from ..results import (SEED_COLUMN, TASKS_DIR, RunResult, atomic_write_text, check_resume, metrics_csv_text,
+                       write_manifest)
 
 log = logging.getLogger("dvbench")
 
@@ -175,17 +176,10 @@ def execute_tasks(plan: TasksPlan) -> RunResult:
     source = provenance.source_state()
     out = plan.out
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / "manifest.json",
-                      json.dumps(_manifest(plan, "running", t0, source), indent=2, default=str) + "\n")
-    for p in plan.plans.values():
-        execute(p)
-    rows = []
-    for p in plan.plans.values():
-        if (p.out / "metrics.csv").exists():
-            rows += read_metrics(p.out / "metrics.csv")
+    write_manifest(out, _manifest(plan, "running", t0, source))
+    rows = [r for p in plan.plans.values() for r in execute(p).rows]  # each task's metrics.csv rows, in order
     seeded = plan.config.seeds is not None or any(SEED_COLUMN in r for r in rows)
     atomic_write_text(out / "metrics.csv", metrics_csv_text(rows, seeded))
     man = _manifest(plan, "running", t0, source)
     man["status"] = "complete" if all(t["status"] == "complete" for t in man["tasks"].values()) else "failed"
-    atomic_write_text(out / "manifest.json", json.dumps(man, indent=2, default=str) + "\n")
-    return RunResult(out, json.loads(json.dumps(man, default=str)))
+    return RunResult(out, write_manifest(out, man), rows)

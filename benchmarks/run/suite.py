@@ -53,7 +53,7 @@ from ..datasets import DatasetSpecError, load_dataset
 from ..pooling import SAME, UNSEEN, candidates, check_pooling
 from ..pooling import label as pooling_label
 from ..results import (RunResult, atomic_write_bytes, atomic_write_text, check_resume, clean_partial, collect_rows,
-                       job_paths, metrics_csv_text, sort_key)
+                       job_paths, metrics_csv_text, sort_key, write_manifest)
 from . import _provenance as provenance
 from ._pooled import fold_other_tasks, fold_valid_other_tasks, method_train_tasks, pooled_key
 from .cache import IGNORED_PARAMS, ModelCache, cache_key, canonical, code_fingerprint
@@ -492,9 +492,7 @@ def execute(plan: RunPlan) -> RunResult:
         pending = [j for j in plan.jobs if not job_paths(out, j.method, j.fold, j.seed)["csv"].exists()]
         log.info("run %s: %d jobs, %d to do (%s), dataset %s %s", out, len(plan.jobs), len(pending),
                  executor_name, plan.trials.name, plan.trials.fingerprint()[:12])
-        atomic_write_text(out / "manifest.json",
-                          json.dumps(_manifest(plan, "running", t0, failed, executor_name, source), indent=2,
-                                     default=str) + "\n")
+        write_manifest(out, _manifest(plan, "running", t0, failed, executor_name, source))
         if plan.skipped:  # said once, here and in the log
             msg = (f"{plan.trials.name} has no labeled frame: its state methods were skipped "
                    f"({', '.join(plan.skipped)})")
@@ -535,13 +533,12 @@ def execute(plan: RunPlan) -> RunResult:
         rows = collect_rows(out, plan.jobs)
         atomic_write_text(out / "metrics.csv", metrics_csv_text(rows, seeded))
         status = "complete" if not failed else "failed"
-        manifest = _manifest(plan, status, t0, failed, executor_name, source)
-        atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=2, default=str) + "\n")
+        manifest = write_manifest(out, _manifest(plan, status, t0, failed, executor_name, source))
         log.info("run %s %s in %.1f s; %d failed job(s)", out, status, time.time() - t0, len(failed))
     finally:
         log.removeHandler(handler)
         handler.close()
-    return RunResult(out, json.loads(json.dumps(manifest, default=str)))
+    return RunResult(out, manifest, rows)
 
 
 def run(config: RunConfig, progress: bool = True, trials: TrialSet | None = None,
